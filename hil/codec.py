@@ -1,0 +1,580 @@
+"""The E2E layer around cantools: alive counters, CRC-8 (SAE J1850), timeouts and clamping.
+
+Every message of ``dbc/dual_ev.dbc`` carries ``<msg>_crc`` in byte 0 and ``<msg>_counter`` in the
+low nibble of byte 1 (docs/architecture.md). cantools packs and unpacks the signals; this module
+fills the counter and CRC on send (:class:`Encoder`) and checks them, plus freshness, on receipt
+(:class:`Receiver`). Metadata is compiled once per object, so the per-frame paths do no DBC
+look-ups by name.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+import typing
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+import can
+import cantools
+import cantools.database
+
+import dbc
+from hil.errors import HilError
+
+__all__ = [
+    "Encoder",
+    "MessageStats",
+    "Receiver",
+    "ReceiverStats",
+    "crc8_j1850",
+    "e2e_crc",
+    "fill_dataclass",
+    "load_dbc",
+    "messages_for_fields",
+    "signals_of",
+]
+
+FRAME_LENGTH = 8
+COUNTER_MODULO = 16
+DEFAULT_TIMEOUT_CYCLES = 5.0
+
+# --------------------------------------------------------------------------------------------
+# DBC loading
+
+
+_DBC_CACHE: dict[tuple[str, int], cantools.database.Database] = {}
+
+
+def load_dbc(path: str | Path | None = None) -> cantools.database.Database:
+    """Load a DBC strictly (default: the project's ``dbc/dual_ev.dbc``); cached per file version."""
+    p = Path(path) if path is not None else dbc.default_dbc_path()
+    try:
+        mtime = p.stat().st_mtime_ns
+    except OSError as exc:
+        raise HilError(f"DBC file {p} not found ({exc.strerror})") from None
+    key = (str(p.resolve()), mtime)
+    cached = _DBC_CACHE.get(key)
+    if cached is not None:
+        return cached
+    try:
+        db = cantools.database.load_file(str(p), database_format="dbc", strict=True)
+    except Exception as exc:  # cantools raises many types for a malformed file
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise HilError(f"DBC file {p} is malformed: {first}") from None
+    if not isinstance(db, cantools.database.Database):
+        raise HilError(f"DBC file {p} is not a CAN database")
+    _DBC_CACHE[key] = db
+    return db
+
+
+# --------------------------------------------------------------------------------------------
+# CRC-8 SAE J1850 (AUTOSAR Crc_CalculateCRC8): poly 0x1D, init 0xFF, xor-out 0xFF, no reflection
+
+
+def _make_table(poly: int) -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+_CRC8_TABLE = _make_table(0x1D)
+
+
+def crc8_j1850(data: bytes) -> int:
+    """CRC-8 SAE J1850 of ``data`` as AUTOSAR ``Crc_CalculateCRC8`` (``b"123456789"`` -> 0x4B)."""
+    table = _CRC8_TABLE
+    crc = 0xFF
+    for b in data:
+        crc = table[crc ^ b]
+    return crc ^ 0xFF
+
+
+def _crc_after_data_id(frame_id: int) -> int:
+    """CRC register after the 16-bit data id (little-endian), before the payload bytes."""
+    table = _CRC8_TABLE
+    crc = table[0xFF ^ (frame_id & 0xFF)]
+    return table[crc ^ ((frame_id >> 8) & 0xFF)]
+
+
+def e2e_crc(frame_id: int, data: bytes) -> int:
+    """E2E CRC of a frame: CRC-8 over the data id (= frame id, 2 bytes LE) then bytes 1..7."""
+    return crc8_j1850(bytes((frame_id & 0xFF, (frame_id >> 8) & 0xFF)) + bytes(data[1:8]))
+
+
+# --------------------------------------------------------------------------------------------
+# Per-message metadata, compiled once
+
+
+@dataclass(slots=True)
+class _SignalMeta:
+    name: str
+    minimum: float
+    maximum: float
+    is_int: bool
+
+
+@dataclass(slots=True)
+class _MessageMeta:
+    name: str
+    frame_id: int
+    message: Any  # cantools.database.Message
+    senders: tuple[str, ...]
+    crc_signal: str
+    counter_signal: str
+    cycle_s: float
+    crc_seed: int
+    payload: tuple[_SignalMeta, ...]  # every signal except crc/counter
+    encode: Callable[..., bytes]
+    decode: Callable[..., Any]
+
+
+def _raw_range(sig: Any) -> tuple[float, float]:
+    if sig.is_signed:
+        lo, hi = -(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1
+    else:
+        lo, hi = 0, (1 << sig.length) - 1
+    return lo * sig.scale + sig.offset, hi * sig.scale + sig.offset
+
+
+def _compile(db: cantools.database.Database) -> dict[str, _MessageMeta]:
+    """Check the E2E conventions of every message and cache what the per-frame paths need."""
+    metas: dict[str, _MessageMeta] = {}
+    for msg in db.messages:
+        low = msg.name.lower()
+        crc_name, ctr_name = f"{low}_crc", f"{low}_counter"
+        by_name = {s.name: s for s in msg.signals}
+        crc, ctr = by_name.get(crc_name), by_name.get(ctr_name)
+        if crc is None or (crc.start, crc.length, crc.byte_order) != (0, 8, "little_endian"):
+            raise HilError(f"DBC message {msg.name}: expected signal {crc_name} as 0|8@1+ (byte 0)")
+        if ctr is None or (ctr.start, ctr.length, ctr.byte_order) != (8, 4, "little_endian"):
+            raise HilError(f"DBC message {msg.name}: expected signal {ctr_name} as 8|4@1+")
+        if msg.length != FRAME_LENGTH or msg.is_extended_frame or msg.is_multiplexed():
+            raise HilError(
+                f"DBC message {msg.name}: expected a standard-id, 8-byte, non-multiplexed frame"
+            )
+        if not msg.cycle_time:
+            raise HilError(f"DBC message {msg.name}: GenMsgCycleTime missing or 0")
+        payload = []
+        for s in msg.signals:
+            if s.name in (crc_name, ctr_name):
+                continue
+            rlo, rhi = _raw_range(s)
+            lo = rlo if s.minimum is None else max(float(s.minimum), rlo)
+            hi = rhi if s.maximum is None else min(float(s.maximum), rhi)
+            is_int = not s.is_float and s.scale == 1 and s.offset == 0
+            payload.append(_SignalMeta(s.name, lo, hi, is_int))
+        metas[msg.name] = _MessageMeta(
+            name=msg.name,
+            frame_id=msg.frame_id,
+            message=msg,
+            senders=tuple(msg.senders),
+            crc_signal=crc_name,
+            counter_signal=ctr_name,
+            cycle_s=msg.cycle_time / 1000.0,
+            crc_seed=_crc_after_data_id(msg.frame_id),
+            payload=tuple(payload),
+            encode=msg.encode,
+            decode=msg.decode,
+        )
+    return metas
+
+
+def _resolve_db(db: cantools.database.Database | str | Path | None) -> cantools.database.Database:
+    if db is None or isinstance(db, str | Path):
+        return load_dbc(db)
+    return db
+
+
+# --------------------------------------------------------------------------------------------
+# Encoder
+
+
+class Encoder:
+    """Encodes frames with alive counter and CRC; out-of-range values are clamped and counted.
+
+    One per sending process (or per node): the counters are per message of this object.
+    ``node`` restricts encoding to the messages that node sends.
+    """
+
+    def __init__(
+        self,
+        db: cantools.database.Database | str | Path | None = None,
+        node: str | None = None,
+    ) -> None:
+        self.db = _resolve_db(db)
+        metas = _compile(self.db)
+        if node is not None:
+            if node not in {n.name for n in self.db.nodes}:
+                names = ", ".join(n.name for n in self.db.nodes)
+                raise HilError(f"Encoder node {node!r} is not a DBC node (expected one of {names})")
+            metas = {k: m for k, m in metas.items() if node in m.senders}
+        self.node = node
+        self._metas = metas
+        self._counters: dict[str, int] = dict.fromkeys(metas, 0)
+        #: per signal, how many times a value was clamped into its range (NaN included)
+        self.clamped: dict[str, int] = {}
+        self.sent: dict[str, int] = dict.fromkeys(metas, 0)
+
+    @property
+    def message_names(self) -> list[str]:
+        """Names of the messages this encoder may send."""
+        return list(self._metas)
+
+    @property
+    def clamp_count(self) -> int:
+        """Total number of clamped values since construction."""
+        return sum(self.clamped.values())
+
+    def frame_id(self, message_name: str) -> int:
+        """Frame id of ``message_name``."""
+        return self._meta(message_name).frame_id
+
+    def _meta(self, message_name: str) -> _MessageMeta:
+        meta = self._metas.get(message_name)
+        if meta is None:
+            who = f" sent by {self.node}" if self.node else ""
+            raise HilError(
+                f"unknown message {message_name!r}: expected one{who} of {', '.join(self._metas)}"
+            )
+        return meta
+
+    def encode(
+        self, message_name: str, values: Mapping[str, float], *, counter: int | None = None
+    ) -> can.Message:
+        """Frame for ``message_name`` from physical ``values`` (extra keys ignored).
+
+        Fills the alive counter (+1 mod 16 per send; ``counter`` forces a value, for fault
+        injection) and the CRC. Missing signals raise HilError; out-of-range or NaN values are
+        clamped into the signal's range and counted in :attr:`clamped`.
+        """
+        meta = self._metas.get(message_name)
+        if meta is None:
+            meta = self._meta(message_name)  # raises
+        out: dict[str, float] = {}
+        for s in meta.payload:
+            try:
+                v = values[s.name]
+            except KeyError:
+                raise HilError(
+                    f"encode {message_name}: missing signal {s.name!r} "
+                    f"(expected {', '.join(p.name for p in meta.payload)})"
+                ) from None
+            if not (s.minimum <= v <= s.maximum):  # also catches NaN, which becomes 0
+                if v < s.minimum:
+                    v = s.minimum
+                elif v > s.maximum:
+                    v = s.maximum
+                else:
+                    v = min(max(0.0, s.minimum), s.maximum)
+                self.clamped[s.name] = self.clamped.get(s.name, 0) + 1
+            out[s.name] = v
+        if counter is None:
+            ctr = self._counters[message_name]
+            self._counters[message_name] = (ctr + 1) % COUNTER_MODULO
+        else:
+            ctr = int(counter) % COUNTER_MODULO
+        out[meta.crc_signal] = 0
+        out[meta.counter_signal] = ctr
+        data = bytearray(meta.encode(out, scaling=True, padding=False, strict=False))
+        table = _CRC8_TABLE
+        crc = meta.crc_seed
+        for i in range(1, FRAME_LENGTH):
+            crc = table[crc ^ data[i]]
+        data[0] = crc ^ 0xFF
+        self.sent[message_name] += 1
+        return can.Message(
+            arbitration_id=meta.frame_id,
+            data=data,
+            is_extended_id=False,
+            is_rx=False,
+            dlc=FRAME_LENGTH,
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# Receiver
+
+
+@dataclass(slots=True)
+class MessageStats:
+    """Counts of one message at a receiver."""
+
+    accepted: int = 0
+    crc_errors: int = 0
+    counter_errors: int = 0
+    timeouts: int = 0
+
+    @property
+    def errors(self) -> int:
+        """CRC plus counter errors plus timeouts."""
+        return self.crc_errors + self.counter_errors + self.timeouts
+
+
+@dataclass(slots=True)
+class ReceiverStats:
+    """Per-message counts and the frames a receiver ignored."""
+
+    messages: dict[str, MessageStats] = field(default_factory=dict)
+    unknown_id: int = 0  # id not in the DBC (or an extended id)
+    wrong_length: int = 0  # known id, DLC not 8
+    not_subscribed: int = 0  # known id, not one this receiver listens to
+    non_data: int = 0  # remote and error frames
+
+    def __getitem__(self, message_name: str) -> MessageStats:
+        return self.messages[message_name]
+
+    @property
+    def total_errors(self) -> int:
+        """All E2E errors and timeouts plus unknown-id and wrong-length frames."""
+        return sum(m.errors for m in self.messages.values()) + self.unknown_id + self.wrong_length
+
+    def summary(self) -> str:
+        """One line: accepted frames, errors by kind, and the messages that had errors."""
+        ms = self.messages.values()
+        acc = sum(m.accepted for m in ms)
+        crc = sum(m.crc_errors for m in ms)
+        ctr = sum(m.counter_errors for m in ms)
+        tmo = sum(m.timeouts for m in ms)
+        bad = [
+            f"{n}({m.crc_errors}/{m.counter_errors}/{m.timeouts})"
+            for n, m in self.messages.items()
+            if m.errors
+        ]
+        line = (
+            f"accepted {acc}, crc {crc}, counter {ctr}, timeouts {tmo}, "
+            f"unknown id {self.unknown_id}, wrong length {self.wrong_length}"
+        )
+        if bad:
+            line += "; crc/counter/timeouts: " + " ".join(bad)
+        return line
+
+
+@dataclass(slots=True)
+class _RxState:
+    meta: _MessageMeta
+    timeout_s: float
+    stats: MessageStats
+    last_ok_s: float | None = None  # time of the last accepted frame
+    last_counter: int | None = None
+    timed_out: bool = False  # a timeout was counted and no frame accepted since
+    values: dict[str, float] = field(default_factory=dict)
+
+
+class Receiver:
+    """Decodes and checks frames like opendbc's CAN parser: CRC, alive counter and timeout.
+
+    ``messages`` (default: all of the DBC) are the ones listened to. A frame is accepted if its
+    CRC is right and its counter is the previous one + 1 mod 16; the first frame, and the first
+    after a timeout (no accepted frame within ``timeout_cycles`` x GenMsgCycleTime), resync the
+    counter. A frame with a jumping or repeated counter is rejected but becomes the reference
+    for the next one; a frame with a bad CRC is rejected and changes nothing.
+    """
+
+    def __init__(
+        self,
+        db: cantools.database.Database | str | Path | None = None,
+        messages: Iterable[str] | None = None,
+        timeout_cycles: float = DEFAULT_TIMEOUT_CYCLES,
+    ) -> None:
+        if not timeout_cycles > 0:
+            raise HilError(f"Receiver timeout_cycles must be > 0, got {timeout_cycles!r}")
+        self.db = _resolve_db(db)
+        metas = _compile(self.db)
+        names = list(metas) if messages is None else list(messages)
+        for n in names:
+            if n not in metas:
+                raise HilError(
+                    f"Receiver: unknown message {n!r} (expected one of {', '.join(metas)})"
+                )
+        self.timeout_cycles = float(timeout_cycles)
+        self.stats = ReceiverStats()
+        self._states: dict[str, _RxState] = {}
+        self._by_id: dict[int, _RxState] = {}
+        self._known_ids = {m.frame_id for m in metas.values()}
+        for n in names:
+            meta = metas[n]
+            st = _RxState(meta, self.timeout_cycles * meta.cycle_s, MessageStats())
+            self.stats.messages[n] = st.stats
+            self._states[n] = st
+            self._by_id[meta.frame_id] = st
+        #: latest accepted physical value of every signal (crc/counter included)
+        self.values: dict[str, float] = {}
+
+    @property
+    def message_names(self) -> list[str]:
+        """Names of the messages this receiver listens to."""
+        return list(self._states)
+
+    def feed(self, msg: can.Message, now_s: float) -> str | None:
+        """Check and decode one frame; the message name if accepted, else None. Never raises."""
+        st = self._by_id.get(msg.arbitration_id)
+        if st is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            stats = self.stats
+            if msg.is_remote_frame or msg.is_error_frame:
+                stats.non_data += 1
+            elif msg.is_extended_id or msg.arbitration_id not in self._known_ids:
+                stats.unknown_id += 1
+            else:
+                stats.not_subscribed += 1
+            return None
+        data = msg.data
+        if msg.dlc != FRAME_LENGTH or len(data) != FRAME_LENGTH:
+            self.stats.wrong_length += 1
+            return None
+        table = _CRC8_TABLE
+        crc = st.meta.crc_seed
+        for i in range(1, FRAME_LENGTH):
+            crc = table[crc ^ data[i]]
+        if crc ^ 0xFF != data[0]:
+            st.stats.crc_errors += 1
+            return None
+        counter = data[1] & 0x0F
+        last_ok = st.last_ok_s
+        if last_ok is None or now_s - last_ok > st.timeout_s:
+            if last_ok is not None and not st.timed_out:
+                st.stats.timeouts += 1  # gap noticed here rather than by fresh()
+        elif counter != (st.last_counter + 1) % COUNTER_MODULO:  # type: ignore[operator]
+            st.last_counter = counter
+            st.stats.counter_errors += 1
+            return None
+        try:
+            decoded = st.meta.decode(data, decode_choices=False, scaling=True)
+        except Exception:  # cannot happen for a well-formed DBC; never crash the loop
+            st.stats.crc_errors += 1
+            return None
+        st.last_counter = counter
+        st.last_ok_s = now_s
+        st.timed_out = False
+        st.stats.accepted += 1
+        st.values = decoded
+        self.values.update(decoded)
+        return st.meta.name
+
+    def _state(self, message_name: str) -> _RxState:
+        st = self._states.get(message_name)
+        if st is None:
+            raise HilError(
+                f"Receiver: not listening to {message_name!r} (expected one of {', '.join(self._states)})"
+            )
+        return st
+
+    def fresh(self, message_name: str, now_s: float) -> bool:
+        """True if a valid ``message_name`` frame arrived within its timeout before ``now_s``."""
+        st = self._state(message_name)
+        if st.last_ok_s is None:
+            return False
+        if now_s - st.last_ok_s <= st.timeout_s:
+            return True
+        if not st.timed_out:
+            st.timed_out = True
+            st.stats.timeouts += 1
+        return False
+
+    def all_fresh(self, names: Iterable[str], now_s: float) -> bool:
+        """True if every message in ``names`` is fresh (each stale one counts its timeout)."""
+        ok = True
+        for n in names:
+            ok = self.fresh(n, now_s) and ok
+        return ok
+
+    def message_values(self, message_name: str) -> dict[str, float]:
+        """Latest accepted physical values of one message (empty before the first)."""
+        return self._state(message_name).values
+
+    def last_time(self, message_name: str) -> float | None:
+        """``now_s`` of the last accepted ``message_name`` frame, None before the first."""
+        return self._state(message_name).last_ok_s
+
+    def summary(self) -> str:
+        """One-line statistics (see :meth:`ReceiverStats.summary`)."""
+        return self.stats.summary()
+
+
+# --------------------------------------------------------------------------------------------
+# Dataclass <-> signals, by field name
+
+
+T = TypeVar("T")
+
+_CONVERTERS: dict[type, list[tuple[str, Callable[[Any], Any], bool]]] = {}
+
+
+def _to_bool(v: Any) -> bool:
+    return bool(v) and not (isinstance(v, float) and math.isnan(v))
+
+
+def _converter(tp: Any) -> Callable[[Any], Any]:
+    if tp is bool:
+        return _to_bool
+    if isinstance(tp, type) and issubclass(tp, int):  # int and IntEnum
+        return lambda v: tp(round(v)) if tp is int else tp(int(round(v)))
+    if tp is float:
+        return float
+    return lambda v: v
+
+
+def _fields_of(cls: type) -> list[tuple[str, Callable[[Any], Any], bool]]:
+    conv = _CONVERTERS.get(cls)
+    if conv is None:
+        if not dataclasses.is_dataclass(cls):
+            raise HilError(f"{cls!r} is not a dataclass")
+        hints = typing.get_type_hints(cls)
+        conv = []
+        for f in dataclasses.fields(cls):
+            has_default = (
+                f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
+            )
+            conv.append((f.name, _converter(hints.get(f.name)), has_default))
+        _CONVERTERS[cls] = conv
+    return conv
+
+
+def fill_dataclass(cls: type[T], values: Mapping[str, float], **extra: Any) -> T:
+    """Build ``cls`` from signal ``values`` by field name; ``extra`` overrides or adds fields.
+
+    int and bool fields are converted; a field with a default may be absent; a missing field
+    without a default raises HilError naming it.
+    """
+    kwargs: dict[str, Any] = {}
+    for name, conv, has_default in _fields_of(cls):
+        if name in extra:
+            kwargs[name] = extra[name]
+        elif name in values:
+            kwargs[name] = conv(values[name])
+        elif not has_default:
+            raise HilError(f"{cls.__name__}: no value for field {name!r} (no such signal received)")
+    return cls(**kwargs)
+
+
+def messages_for_fields(db: cantools.database.Database, cls: type) -> dict[str, list[str]]:
+    """Which DBC message carries which fields of ``cls`` (fields that are no signal are left out)."""
+    where: dict[str, str] = {}
+    for msg in db.messages:
+        for s in msg.signals:
+            where.setdefault(s.name, msg.name)
+    out: dict[str, list[str]] = {}
+    for name, _, _ in _fields_of(cls):
+        if name in where:
+            out.setdefault(where[name], []).append(name)
+    return out
+
+
+def signals_of(obj: Any) -> dict[str, float]:
+    """A dataclass instance as ``{field name: value}``; bools and enums become ints."""
+    if not dataclasses.is_dataclass(obj) or isinstance(obj, type):
+        raise HilError(f"signals_of expects a dataclass instance, got {type(obj).__name__}")
+    out: dict[str, float] = {}
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if isinstance(v, bool | enum.Enum):
+            v = int(v.value) if isinstance(v, enum.Enum) else int(v)
+        out[f.name] = v
+    return out
