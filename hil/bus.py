@@ -219,14 +219,15 @@ def vcan_up(name: str = "vcan0") -> None:
         raise HilError(f"`ip link set up {name}` failed: {_first_line(proc)}")
 
 
-def vcan_down(name: str = "vcan0") -> None:
-    """Delete virtual CAN interface ``name`` (nothing to do if it does not exist)."""
+def vcan_down(name: str = "vcan0") -> bool:
+    """Delete virtual CAN interface ``name``; False if it did not exist (nothing done)."""
     _check_vcan_name(name)
     ip = _need_ip()
     if not _interface_exists(name):
-        return
+        return False
     _need_root("down")
     _require_vcan(ip, name)
     proc = _run([ip, "link", "delete", name, "type", "vcan"])
     if proc.returncode != 0:
         raise HilError(f"`ip link delete {name} type vcan` failed: {_first_line(proc)}")
+    return True

@@ -27,7 +27,8 @@ def run(args: argparse.Namespace) -> int:
     if args.action == "up":
         bus.vcan_up(args.name)
         print(f"{args.name} is up")
+    elif bus.vcan_down(args.name):
+        print(f"{args.name} deleted")
     else:
-        bus.vcan_down(args.name)
-        print(f"{args.name} is down (deleted)")
+        print(f"{args.name} does not exist, nothing to do")
     return 0
