@@ -1,0 +1,267 @@
+"""One configuration per vehicle (TOML), overridable from the CLI, built into the model dataclasses.
+
+The TOML file is the single place where every parameter is written; this module only reads it,
+checks ranges, and builds ``PlantParams``, ``VcuParams`` and ``StrategyParams`` from it.
+"""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from hil.data_io import DATA_DIR, load_cycle, load_efficiency_map, load_torque_limits
+from hil.errors import HilError
+from plant.battery import BatteryParams
+from plant.brakes import BrakeParams
+from plant.cycle import Cycle, cap_clip, cap_keep_distance
+from plant.driver import DriverParams
+from plant.model import PlantParams
+from plant.motor_map import MotorModel, etg029_like
+from plant.vehicle import VehicleParams
+from vcu_sim.strategies import STRATEGIES, PsoParams, StrategyParams, SwarmParams
+from vcu_sim.vcu import VcuParams
+
+DEFAULT_CONFIG = DATA_DIR / "vehicles" / "paper_dual_ev.toml"
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """A fully built configuration: the models' parameters and the run's settings."""
+
+    raw: dict[str, Any]  # the merged TOML (for run.json and reports)
+    source: str
+    plant: PlantParams
+    vcu: VcuParams
+    strategy: StrategyParams
+    soc0: float
+    cycle_name: str
+    speed_cap_kmh: float | None
+    cap_method: str
+
+    @property
+    def dt_s(self) -> float:
+        return self.plant.dt_s
+
+    def with_overrides(self, overrides: dict[str, Any]) -> RunConfig:
+        """A new configuration with ``{"section.key": value}`` applied."""
+        return build_config(apply_overrides(self.raw, overrides), self.source)
+
+    def cycle(self) -> Cycle:
+        """The configured cycle, capped as configured."""
+        return prepare_cycle(load_cycle(self.cycle_name), self.speed_cap_kmh, self.cap_method)
+
+
+def prepare_cycle(cycle: Cycle, cap_kmh: float | None, method: str) -> Cycle:
+    """Apply the speed cap: 'clip' (paper) or 'keep-distance' (GTR 15 Annex 1)."""
+    if cap_kmh is None or cap_kmh <= 0 or cycle.speed_kmh.max() <= cap_kmh:
+        return cycle
+    if method == "clip":
+        return cap_clip(cycle, cap_kmh)
+    if method == "keep-distance":
+        try:
+            return cap_keep_distance(cycle, cap_kmh)
+        except ValueError as exc:
+            raise HilError(f"cycle {cycle.name}: {exc}") from None
+    raise HilError(f"cycle.cap_method: unknown {method!r}, expected clip or keep-distance")
+
+
+def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> RunConfig:
+    """Read a vehicle TOML (default: the paper's vehicle), apply overrides, build and check."""
+    p = Path(path) if path else DEFAULT_CONFIG
+    if not p.is_file():
+        raise HilError(f"config file {p} not found")
+    try:
+        raw = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise HilError(f"config file {p}: not valid TOML ({exc})") from None
+    return build_config(apply_overrides(raw, overrides or {}), str(p))
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``section.key=value`` with the value parsed as TOML (bare words are strings)."""
+    if "=" not in text:
+        raise HilError(f"--set {text!r}: expected section.key=value")
+    key, value = text.split("=", 1)
+    try:
+        parsed = tomllib.loads(f"v = {value}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value
+    return key.strip(), parsed
+
+
+def apply_overrides(raw: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """A deep copy of ``raw`` with dotted keys replaced; unknown keys are an error."""
+    out = copy.deepcopy(raw)
+    for dotted, value in overrides.items():
+        parts = dotted.split(".")
+        node = out
+        for part in parts[:-1]:
+            if not isinstance(node.get(part), dict):
+                raise HilError(f"unknown config section {dotted!r}: sections are {', '.join(out)}")
+            node = node[part]
+        if parts[-1] not in node:
+            raise HilError(f"unknown config key {dotted!r}: keys there are {', '.join(node)}")
+        node[parts[-1]] = value
+    return out
+
+
+def _section(raw: dict[str, Any], name: str) -> dict[str, Any]:
+    sec = raw.get(name)
+    if not isinstance(sec, dict):
+        raise HilError(f"config: missing section [{name}]")
+    return sec
+
+
+def _num(sec: dict[str, Any], section: str, key: str, lo: float | None = None,
+         hi: float | None = None, *, lo_open: bool = False) -> float:  # fmt: skip
+    if key not in sec:
+        raise HilError(f"config: missing {section}.{key}")
+    v = sec[key]
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise HilError(f"config {section}.{key}: expected a number, got {v!r}")
+    v = float(v)
+    if lo is not None and (v <= lo if lo_open else v < lo):
+        raise HilError(f"config {section}.{key} = {v:g}: expected {'>' if lo_open else '>='} {lo:g}")
+    if hi is not None and v > hi:
+        raise HilError(f"config {section}.{key} = {v:g}: expected <= {hi:g}")
+    return v
+
+
+def _build(cls, sec: dict[str, Any], section: str, ranges: dict[str, tuple]) -> Any:
+    kwargs = {}
+    for f in fields(cls):
+        if f.name not in sec:
+            continue
+        lo, hi, lo_open = ranges.get(f.name, (None, None, False))
+        kwargs[f.name] = _num(sec, section, f.name, lo, hi, lo_open=lo_open)
+        if f.type in ("int", int):
+            kwargs[f.name] = int(kwargs[f.name])
+    return cls(**kwargs)
+
+
+POS = (0.0, None, True)
+NONNEG = (0.0, None, False)
+FRACTION = (0.0, 1.0, False)
+
+
+def build_config(raw: dict[str, Any], source: str = "<dict>") -> RunConfig:
+    """Check every value and build the model dataclasses."""
+    sim = _section(raw, "simulation")
+    dt = _num(sim, "simulation", "step_s", 0.0, 10.0, lo_open=True)
+    soc0 = _num(sim, "simulation", "soc_initial", 0.0, 1.0)
+
+    veh_sec = _section(raw, "vehicle")
+    vehicle = VehicleParams(
+        **{
+            f.name: _num(veh_sec, "vehicle", f.name, *_veh_range(f.name)[:2],
+                         lo_open=_veh_range(f.name)[2])
+            for f in fields(VehicleParams)
+        }
+    )
+    mot = _section(raw, "motor")
+    base = load_efficiency_map(str(mot.get("efficiency_map", "")))
+    n_lim, drive_lim, regen_lim = load_torque_limits(str(mot.get("limits", "")))
+    motor: MotorModel = etg029_like(
+        base,
+        n_lim,
+        drive_lim,
+        regen_lim,
+        max_speed_rpm=_num(mot, "motor", "max_speed_rpm", 0.0, None, lo_open=True),
+        peak_torque_nm=_num(mot, "motor", "peak_torque_nm", 0.0, None, lo_open=True),
+        peak_power_kw=_num(mot, "motor", "peak_power_kw", 0.0, None, lo_open=True),
+        drag_loss_w_per_krpm=_num(mot, "motor", "drag_loss_w_per_krpm", 0.0),
+    )
+    bat = _section(raw, "battery")
+    tables = {}
+    for key in ("soc_points", "cell_ocv_v", "pack_resistance_ohm"):
+        vals = bat.get(key)
+        if not isinstance(vals, list) or len(vals) < 2 or not all(
+            isinstance(x, int | float) and not isinstance(x, bool) for x in vals
+        ):
+            raise HilError(f"config battery.{key}: expected a list of at least 2 numbers")
+        tables[key] = tuple(float(x) for x in vals)
+    if not (len(tables["soc_points"]) == len(tables["cell_ocv_v"]) == len(tables["pack_resistance_ohm"])):
+        raise HilError("config battery: soc_points, cell_ocv_v and pack_resistance_ohm must have the same length")
+    sp = tables["soc_points"]
+    if any(b <= a for a, b in zip(sp, sp[1:], strict=False)) or sp[0] < 0 or sp[-1] > 1:
+        raise HilError("config battery.soc_points: expected strictly increasing values in [0, 1]")
+    if any(v <= 0 for v in tables["cell_ocv_v"] + tables["pack_resistance_ohm"]):
+        raise HilError("config battery: cell_ocv_v and pack_resistance_ohm must be > 0")
+    battery = BatteryParams(
+        capacity_ah=_num(bat, "battery", "capacity_ah", 0.0, None, lo_open=True),
+        cells_in_series=int(_num(bat, "battery", "cells_in_series", 1.0)),
+        max_discharge_current_a=_num(bat, "battery", "max_discharge_current_a", 0.0),
+        max_charge_current_a=_num(bat, "battery", "max_charge_current_a", 0.0),
+        **tables,
+    )
+    brakes = _build(
+        BrakeParams,
+        _section(raw, "brakes"),
+        "brakes",
+        {"front_share": FRACTION, "max_brake_torque_nm": POS, "regen_min_speed_kmh": NONNEG,
+         "hydraulic_only_decel_mps2": POS},
+    )  # fmt: skip
+    driver = _build(DriverParams, _section(raw, "driver"), "driver", {"standstill_brake": FRACTION})
+    pt = _section(raw, "powertrain")
+    ptype = pt.get("type", "dual")
+    if ptype not in ("dual", "single"):
+        raise HilError(f"config powertrain.type: unknown {ptype!r}, expected dual or single")
+    axle = pt.get("single_axle", "rear")
+    if axle not in ("rear", "front"):
+        raise HilError(f"config powertrain.single_axle: unknown {axle!r}, expected rear or front")
+    plant = PlantParams(vehicle, motor, battery, brakes, driver, ptype, axle, dt)
+
+    vs = _section(raw, "vcu")
+    soc_low = _num(vs, "vcu", "soc_low", 0.0, 1.0)
+    soc_high = _num(vs, "vcu", "soc_high", 0.0, 1.0)
+    if soc_low >= soc_high:
+        raise HilError(f"config vcu: soc_low ({soc_low:g}) must be below soc_high ({soc_high:g})")
+    regen = vs.get("regen", True)
+    if not isinstance(regen, bool):
+        raise HilError(f"config vcu.regen: expected true or false, got {regen!r}")
+    vcu = VcuParams(vehicle, brakes, soc_low, soc_high, _num(vs, "vcu", "soc_hysteresis", 0.0, 0.5),
+                    regen, ptype, axle)  # fmt: skip
+
+    st = _section(raw, "strategy")
+    name = st.get("name", "anlpso")
+    if name not in STRATEGIES:
+        raise HilError(f"unknown strategy {name!r}: expected one of {', '.join(STRATEGIES)}")
+    seed = st.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise HilError(f"config strategy.seed: expected a non-negative integer, got {seed!r}")
+    swarm = _build(SwarmParams, st.get("anlpso", {}), "strategy.anlpso",
+                   {"sizepop": (1, None, False), "maxgen": (1, None, False)})  # fmt: skip
+    if not 0.0 <= swarm.alpha_min < swarm.alpha_max <= 1.0:
+        raise HilError("config strategy.anlpso: expected 0 <= alpha_min < alpha_max <= 1")
+    pso = _build(PsoParams, st.get("pso", {}), "strategy.pso",
+                 {"sizepop": (1, None, False), "maxgen": (1, None, False)})  # fmt: skip
+    strategy = StrategyParams(
+        name=name,
+        seed=seed,
+        t_switch_nm=_num(st, "strategy", "t_switch_nm", 0.0),
+        anlpso=swarm,
+        pso=pso,
+        optimal_step=_num(st, "strategy", "optimal_step", 0.0, 0.5, lo_open=True),
+        table_speed_step_rpm=_num(st, "strategy", "table_speed_step_rpm", 0.0, None, lo_open=True),
+        table_torque_step_nm=_num(st, "strategy", "table_torque_step_nm", 0.0, None, lo_open=True),
+    )
+    cyc = _section(raw, "cycle")
+    cap = cyc.get("speed_cap_kmh", 85.0)
+    cap_v = None if cap in (None, 0, False, "none") else _num(cyc, "cycle", "speed_cap_kmh", 0.0)
+    method = str(cyc.get("cap_method", "clip"))
+    if method not in ("clip", "keep-distance"):
+        raise HilError(f"config cycle.cap_method: unknown {method!r}, expected clip or keep-distance")
+    return RunConfig(raw, source, plant, vcu, strategy, soc0, str(cyc.get("name", "nedc")), cap_v, method)
+
+
+def _veh_range(name: str) -> tuple:
+    if name in ("transmission_efficiency",):
+        return (0.0, 1.0, True)
+    if name in ("rotary_mass_coefficient",):
+        return (1.0, None, False)
+    if name in ("rolling_resistance", "drag_coefficient"):
+        return (0.0, None, False)
+    return (0.0, None, True)

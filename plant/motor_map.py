@@ -1,0 +1,175 @@
+"""Motor efficiency map and torque envelope (paper eq. 6-8): data in, numbers out.
+
+The map is a speed x torque table of efficiencies (fraction), bilinearly interpolated and clamped
+at its edges. The hot lookups are compiled with numba because the torque split optimisers call
+them about a hundred times per VCU step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+RPM_TO_RAD_S = 2.0 * np.pi / 60.0
+
+
+@numba.njit(cache=True, inline="always")
+def _segment(axis: np.ndarray, x: float) -> tuple[int, float]:
+    """Index i and fraction f with x = axis[i] + f (axis[i+1]-axis[i]), clamped to the axis."""
+    n = axis.shape[0]
+    if x <= axis[0]:
+        return 0, 0.0
+    if x >= axis[n - 1]:
+        return n - 2, 1.0
+    lo, hi = 0, n - 1
+    while hi - lo > 1:
+        mid = (lo + hi) >> 1
+        if axis[mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    return lo, (x - axis[lo]) / (axis[lo + 1] - axis[lo])
+
+
+@numba.njit(cache=True)
+def bilinear(speed_axis: np.ndarray, torque_axis: np.ndarray, table: np.ndarray,
+             speed_rpm: float, torque_nm: float) -> float:  # fmt: skip
+    """Bilinear interpolation of ``table[speed, torque]``, clamped at the edges."""
+    i, fi = _segment(speed_axis, speed_rpm)
+    j, fj = _segment(torque_axis, torque_nm)
+    a = table[i, j] + fj * (table[i, j + 1] - table[i, j])
+    b = table[i + 1, j] + fj * (table[i + 1, j + 1] - table[i + 1, j])
+    return a + fi * (b - a)
+
+
+@numba.njit(cache=True)
+def interp1(axis: np.ndarray, values: np.ndarray, x: float) -> float:
+    """Linear interpolation of ``values(axis)`` at x, clamped at the ends."""
+    i, f = _segment(axis, x)
+    return values[i] + f * (values[i + 1] - values[i])
+
+
+@numba.njit(cache=True)
+def electrical_power_w(speed_axis: np.ndarray, torque_axis: np.ndarray, table: np.ndarray,
+                       speed_rpm: float, torque_nm: float) -> float:  # fmt: skip
+    """DC power of one motor (eq. 8): P = T w / eta motoring, T w eta generating; 0 at T = 0."""
+    if torque_nm == 0.0:
+        return 0.0
+    mech = torque_nm * speed_rpm * (2.0 * np.pi / 60.0)
+    eta = bilinear(speed_axis, torque_axis, table, speed_rpm, torque_nm)
+    if torque_nm > 0.0:
+        return mech / eta
+    return mech * eta
+
+
+@dataclass(frozen=True)
+class EfficiencyMap:
+    """Efficiency (fraction in (0, 1]) over speed (rpm, ascending) x torque (Nm, ascending)."""
+
+    speed_rpm: np.ndarray
+    torque_nm: np.ndarray
+    efficiency: np.ndarray  # shape (len(speed_rpm), len(torque_nm))
+
+    def __post_init__(self) -> None:
+        for name in ("speed_rpm", "torque_nm", "efficiency"):
+            object.__setattr__(self, name, np.ascontiguousarray(getattr(self, name), float))
+
+    def scaled(self, speed_scale: float, torque_scale: float) -> EfficiencyMap:
+        """The map resized ADVISOR-style: both axes multiplied, efficiencies unchanged."""
+        return EfficiencyMap(
+            self.speed_rpm * speed_scale, self.torque_nm * torque_scale, self.efficiency
+        )
+
+    def eta(self, speed_rpm: float, torque_nm: float) -> float:
+        """Efficiency at one operating point (bilinear, clamped)."""
+        return bilinear(self.speed_rpm, self.torque_nm, self.efficiency, speed_rpm, torque_nm)
+
+    def power_w(self, speed_rpm: float, torque_nm: float) -> float:
+        """DC electrical power at one operating point (eq. 8)."""
+        return electrical_power_w(
+            self.speed_rpm, self.torque_nm, self.efficiency, speed_rpm, torque_nm
+        )
+
+    def eta_grid(self, speed_rpm: np.ndarray, torque_nm: np.ndarray) -> np.ndarray:
+        """Vectorised efficiency for arrays of operating points (same shape)."""
+        s = np.broadcast_arrays(np.asarray(speed_rpm, float), np.asarray(torque_nm, float))
+        out = np.empty(s[0].shape)
+        flat_n, flat_t, flat_o = s[0].ravel(), s[1].ravel(), out.ravel()
+        _eta_many(self.speed_rpm, self.torque_nm, self.efficiency, flat_n, flat_t, flat_o)
+        return out
+
+
+@numba.njit(cache=True)
+def _eta_many(sa, ta, tab, n, t, out):  # pragma: no cover - compiled
+    for k in range(n.shape[0]):
+        out[k] = bilinear(sa, ta, tab, n[k], t[k])
+
+
+@dataclass(frozen=True)
+class TorqueEnvelope:
+    """Speed-dependent torque limits of one motor (magnitudes, Nm) at speed (rpm)."""
+
+    speed_rpm: np.ndarray
+    max_drive_nm: np.ndarray
+    max_regen_nm: np.ndarray
+
+    def __post_init__(self) -> None:
+        for name in ("speed_rpm", "max_drive_nm", "max_regen_nm"):
+            object.__setattr__(self, name, np.ascontiguousarray(getattr(self, name), float))
+
+    def drive_limit_nm(self, speed_rpm: float) -> float:
+        """Maximum drive (discharge) torque at this speed."""
+        return interp1(self.speed_rpm, self.max_drive_nm, abs(speed_rpm))
+
+    def regen_limit_nm(self, speed_rpm: float) -> float:
+        """Maximum regenerative (charge) torque magnitude at this speed."""
+        return interp1(self.speed_rpm, self.max_regen_nm, abs(speed_rpm))
+
+
+@dataclass(frozen=True)
+class MotorModel:
+    """One PMSM with its controller: efficiency map plus torque envelope (paper Table 2)."""
+
+    efficiency_map: EfficiencyMap
+    envelope: TorqueEnvelope
+    drag_loss_w_per_krpm: float = 0.0  # optional spin loss of an unpowered motor (off: paper)
+
+    def doubled(self) -> MotorModel:
+        """A motor of double rating: the same map with its torque axis doubled (``single``)."""
+        m = self.efficiency_map
+        e = self.envelope
+        return MotorModel(
+            EfficiencyMap(m.speed_rpm, m.torque_nm * 2.0, m.efficiency),
+            TorqueEnvelope(e.speed_rpm, e.max_drive_nm * 2.0, e.max_regen_nm * 2.0),
+            self.drag_loss_w_per_krpm * 2.0,
+        )
+
+
+def etg029_like(
+    base_map: EfficiencyMap,
+    base_limits_speed_rpm: np.ndarray,
+    base_max_drive_nm: np.ndarray,
+    base_max_regen_nm: np.ndarray,
+    *,
+    max_speed_rpm: float,
+    peak_torque_nm: float,
+    peak_power_kw: float,
+    drag_loss_w_per_krpm: float = 0.0,
+    envelope_points: int = 151,
+) -> MotorModel:
+    """Scale a measured map to a target envelope (speed by max speed, torque by peak torque).
+
+    The drive envelope is ``min(peak torque, peak power / omega)``; the regen envelope is the base
+    map's regen curve scaled by the same two factors, and also kept within peak power.
+    """
+    speed_scale = max_speed_rpm / float(np.max(base_map.speed_rpm))
+    torque_scale = peak_torque_nm / float(np.max(base_max_drive_nm))
+    emap = base_map.scaled(speed_scale, torque_scale)
+    n = np.linspace(0.0, max_speed_rpm, envelope_points)
+    omega = np.maximum(n * RPM_TO_RAD_S, 1e-9)
+    drive = np.minimum(peak_torque_nm, peak_power_kw * 1e3 / omega)
+    regen_base = np.interp(n / speed_scale, base_limits_speed_rpm, base_max_regen_nm) * torque_scale
+    regen = np.minimum(regen_base, peak_power_kw * 1e3 / omega)
+    return MotorModel(emap, TorqueEnvelope(n, drive, regen), drag_loss_w_per_krpm)
