@@ -116,9 +116,17 @@ def e2e_crc(frame_id: int, data: bytes) -> int:
 @dataclass(slots=True)
 class _SignalMeta:
     name: str
-    minimum: float
+    minimum: float  # physical range used for clamping (DBC min/max within the bit range)
     maximum: float
-    is_int: bool
+    start: int
+    mask: int  # (1 << length) - 1
+    sign_bit: int  # 1 << (length - 1) if signed else 0
+    raw_min: int
+    raw_max: int
+    scale: float
+    offset: float
+    identity: bool  # scale 1, offset 0: the raw integer is the value
+    int_scale: bool  # integer scale and offset (cantools' LinearIntegerConversion)
 
 
 @dataclass(slots=True)
@@ -132,16 +140,32 @@ class _MessageMeta:
     cycle_s: float
     crc_seed: int
     payload: tuple[_SignalMeta, ...]  # every signal except crc/counter
-    encode: Callable[..., bytes]
-    decode: Callable[..., Any]
+    fast: bool  # all signals Intel integers: packed here rather than by cantools
+    unpack: tuple[tuple[str, int, int, int, float, float, bool], ...]  # for _decode_fast
 
 
-def _raw_range(sig: Any) -> tuple[float, float]:
-    if sig.is_signed:
-        lo, hi = -(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1
+def _signal_meta(s: Any) -> _SignalMeta:
+    if s.is_signed:
+        raw_min, raw_max = -(1 << (s.length - 1)), (1 << (s.length - 1)) - 1
     else:
-        lo, hi = 0, (1 << sig.length) - 1
-    return lo * sig.scale + sig.offset, hi * sig.scale + sig.offset
+        raw_min, raw_max = 0, (1 << s.length) - 1
+    lo, hi = raw_min * s.scale + s.offset, raw_max * s.scale + s.offset
+    lo = lo if s.minimum is None else max(float(s.minimum), lo)
+    hi = hi if s.maximum is None else min(float(s.maximum), hi)
+    return _SignalMeta(
+        name=s.name,
+        minimum=lo,
+        maximum=hi,
+        start=s.start,
+        mask=(1 << s.length) - 1,
+        sign_bit=(1 << (s.length - 1)) if s.is_signed else 0,
+        raw_min=raw_min,
+        raw_max=raw_max,
+        scale=s.scale,
+        offset=s.offset,
+        identity=s.scale == 1 and s.offset == 0,
+        int_scale=isinstance(s.scale, int) and isinstance(s.offset, int),
+    )
 
 
 def _compile(db: cantools.database.Database) -> dict[str, _MessageMeta]:
@@ -162,15 +186,8 @@ def _compile(db: cantools.database.Database) -> dict[str, _MessageMeta]:
             )
         if not msg.cycle_time:
             raise HilError(f"DBC message {msg.name}: GenMsgCycleTime missing or 0")
-        payload = []
-        for s in msg.signals:
-            if s.name in (crc_name, ctr_name):
-                continue
-            rlo, rhi = _raw_range(s)
-            lo = rlo if s.minimum is None else max(float(s.minimum), rlo)
-            hi = rhi if s.maximum is None else min(float(s.maximum), rhi)
-            is_int = not s.is_float and s.scale == 1 and s.offset == 0
-            payload.append(_SignalMeta(s.name, lo, hi, is_int))
+        fast = all(s.byte_order == "little_endian" and not s.is_float for s in msg.signals)
+        sigs = [_signal_meta(s) for s in msg.signals]
         metas[msg.name] = _MessageMeta(
             name=msg.name,
             frame_id=msg.frame_id,
@@ -180,11 +197,25 @@ def _compile(db: cantools.database.Database) -> dict[str, _MessageMeta]:
             counter_signal=ctr_name,
             cycle_s=msg.cycle_time / 1000.0,
             crc_seed=_crc_after_data_id(msg.frame_id),
-            payload=tuple(payload),
-            encode=msg.encode,
-            decode=msg.decode,
+            payload=tuple(m for m in sigs if m.name not in (crc_name, ctr_name)),
+            fast=fast,
+            unpack=tuple(
+                (m.name, m.start, m.mask, m.sign_bit, m.scale, m.offset, m.identity) for m in sigs
+            ),
         )
     return metas
+
+
+def _decode_fast(meta: _MessageMeta, data: bytes | bytearray) -> dict[str, float]:
+    """Intel integer signals as cantools decodes them (raw * scale + offset), without cantools."""
+    word = int.from_bytes(data, "little")
+    out: dict[str, float] = {}
+    for name, start, mask, sign_bit, scale, offset, identity in meta.unpack:
+        raw = (word >> start) & mask
+        if raw & sign_bit:
+            raw -= mask + 1
+        out[name] = raw if identity else raw * scale + offset
+    return out
 
 
 def _resolve_db(db: cantools.database.Database | str | Path | None) -> cantools.database.Database:
@@ -258,6 +289,7 @@ class Encoder:
         meta = self._metas.get(message_name)
         if meta is None:
             meta = self._meta(message_name)  # raises
+        word = 0
         out: dict[str, float] = {}
         for s in meta.payload:
             try:
@@ -275,15 +307,34 @@ class Encoder:
                 else:
                     v = min(max(0.0, s.minimum), s.maximum)
                 self.clamped[s.name] = self.clamped.get(s.name, 0) + 1
-            out[s.name] = v
-        if counter is None:
+            if not meta.fast:
+                out[s.name] = v
+                continue
+            # the same rounding as cantools' conversions
+            if s.identity:
+                raw = round(v)
+            elif s.int_scale:
+                x = v - s.offset
+                q, r = divmod(x, s.scale)
+                raw = round(q if r == 0 else x / s.scale)
+            else:
+                raw = round((v - s.offset) / s.scale)
+            if raw > s.raw_max:
+                raw = s.raw_max
+            elif raw < s.raw_min:
+                raw = s.raw_min
+            word |= (raw & s.mask) << s.start
+        if counter is None:  # advanced only once the values are known to be complete
             ctr = self._counters[message_name]
             self._counters[message_name] = (ctr + 1) % COUNTER_MODULO
         else:
             ctr = int(counter) % COUNTER_MODULO
-        out[meta.crc_signal] = 0
-        out[meta.counter_signal] = ctr
-        data = bytearray(meta.encode(out, scaling=True, padding=False, strict=False))
+        if meta.fast:
+            data = bytearray((word | ctr << 8).to_bytes(FRAME_LENGTH, "little"))
+        else:
+            out[meta.crc_signal] = 0
+            out[meta.counter_signal] = ctr
+            data = bytearray(meta.message.encode(out, scaling=True, padding=False, strict=False))
         table = _CRC8_TABLE
         crc = meta.crc_seed
         for i in range(1, FRAME_LENGTH):
@@ -375,7 +426,8 @@ class Receiver:
     CRC is right and its counter is the previous one + 1 mod 16; the first frame, and the first
     after a timeout (no accepted frame within ``timeout_cycles`` x GenMsgCycleTime), resync the
     counter. A frame with a jumping or repeated counter is rejected but becomes the reference
-    for the next one; a frame with a bad CRC is rejected and changes nothing.
+    for the next one (a repeat of the last counter is rejected even when resyncing, so a stuck
+    sender never comes back); a frame with a bad CRC is rejected and changes nothing.
     """
 
     def __init__(
@@ -438,15 +490,26 @@ class Receiver:
             return None
         counter = data[1] & 0x0F
         last_ok = st.last_ok_s
-        if last_ok is None or now_s - last_ok > st.timeout_s:
-            if last_ok is not None and not st.timed_out:
-                st.stats.timeouts += 1  # gap noticed here rather than by fresh()
-        elif counter != (st.last_counter + 1) % COUNTER_MODULO:  # type: ignore[operator]
+        prev = st.last_counter
+        if last_ok is None:
+            resync = True
+        elif now_s - last_ok > st.timeout_s:
+            resync = True
+            if not st.timed_out:  # the gap is noticed here rather than by fresh()
+                st.timed_out = True
+                st.stats.timeouts += 1
+        else:
+            resync = False
+        if counter == prev or not (resync or prev is None or counter == (prev + 1) % 16):
             st.last_counter = counter
             st.stats.counter_errors += 1
             return None
         try:
-            decoded = st.meta.decode(data, decode_choices=False, scaling=True)
+            meta = st.meta
+            if meta.fast:
+                decoded = _decode_fast(meta, data)
+            else:
+                decoded = meta.message.decode(data, decode_choices=False, scaling=True)
         except Exception:  # cannot happen for a well-formed DBC; never crash the loop
             st.stats.crc_errors += 1
             return None
