@@ -68,7 +68,9 @@ def prepare_cycle(cycle: Cycle, cap_kmh: float | None, method: str) -> Cycle:
     raise HilError(f"cycle.cap_method: unknown {method!r}, expected clip or keep-distance")
 
 
-def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> RunConfig:
+def load_config(
+    path: str | Path | None = None, overrides: dict[str, Any] | None = None
+) -> RunConfig:
     """Read a vehicle TOML (default: the paper's vehicle), apply overrides, build and check."""
     p = Path(path) if path else DEFAULT_CONFIG
     if not p.is_file():
@@ -124,7 +126,9 @@ def _num(sec: dict[str, Any], section: str, key: str, lo: float | None = None,
         raise HilError(f"config {section}.{key}: expected a number, got {v!r}")
     v = float(v)
     if lo is not None and (v <= lo if lo_open else v < lo):
-        raise HilError(f"config {section}.{key} = {v:g}: expected {'>' if lo_open else '>='} {lo:g}")
+        raise HilError(
+            f"config {section}.{key} = {v:g}: expected {'>' if lo_open else '>='} {lo:g}"
+        )
     if hi is not None and v > hi:
         raise HilError(f"config {section}.{key} = {v:g}: expected <= {hi:g}")
     return v
@@ -134,6 +138,13 @@ def _build(cls, sec: dict[str, Any], section: str, ranges: dict[str, tuple]) -> 
     kwargs = {}
     for f in fields(cls):
         if f.name not in sec:
+            continue
+        if isinstance(f.default, bool):
+            if not isinstance(sec[f.name], bool):
+                raise HilError(
+                    f"config {section}.{f.name}: expected true or false, got {sec[f.name]!r}"
+                )
+            kwargs[f.name] = sec[f.name]
             continue
         lo, hi, lo_open = ranges.get(f.name, (None, None, False))
         kwargs[f.name] = _num(sec, section, f.name, lo, hi, lo_open=lo_open)
@@ -156,8 +167,9 @@ def build_config(raw: dict[str, Any], source: str = "<dict>") -> RunConfig:
     veh_sec = _section(raw, "vehicle")
     vehicle = VehicleParams(
         **{
-            f.name: _num(veh_sec, "vehicle", f.name, *_veh_range(f.name)[:2],
-                         lo_open=_veh_range(f.name)[2])
+            f.name: _num(
+                veh_sec, "vehicle", f.name, *_veh_range(f.name)[:2], lo_open=_veh_range(f.name)[2]
+            )
             for f in fields(VehicleParams)
         }
     )
@@ -178,13 +190,19 @@ def build_config(raw: dict[str, Any], source: str = "<dict>") -> RunConfig:
     tables = {}
     for key in ("soc_points", "cell_ocv_v", "pack_resistance_ohm"):
         vals = bat.get(key)
-        if not isinstance(vals, list) or len(vals) < 2 or not all(
-            isinstance(x, int | float) and not isinstance(x, bool) for x in vals
+        if (
+            not isinstance(vals, list)
+            or len(vals) < 2
+            or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in vals)
         ):
             raise HilError(f"config battery.{key}: expected a list of at least 2 numbers")
         tables[key] = tuple(float(x) for x in vals)
-    if not (len(tables["soc_points"]) == len(tables["cell_ocv_v"]) == len(tables["pack_resistance_ohm"])):
-        raise HilError("config battery: soc_points, cell_ocv_v and pack_resistance_ohm must have the same length")
+    if not (
+        len(tables["soc_points"]) == len(tables["cell_ocv_v"]) == len(tables["pack_resistance_ohm"])
+    ):
+        raise HilError(
+            "config battery: soc_points, cell_ocv_v and pack_resistance_ohm must have the same length"
+        )
     sp = tables["soc_points"]
     if any(b <= a for a, b in zip(sp, sp[1:], strict=False)) or sp[0] < 0 or sp[-1] > 1:
         raise HilError("config battery.soc_points: expected strictly increasing values in [0, 1]")
@@ -253,8 +271,12 @@ def build_config(raw: dict[str, Any], source: str = "<dict>") -> RunConfig:
     cap_v = None if cap in (None, 0, False, "none") else _num(cyc, "cycle", "speed_cap_kmh", 0.0)
     method = str(cyc.get("cap_method", "clip"))
     if method not in ("clip", "keep-distance"):
-        raise HilError(f"config cycle.cap_method: unknown {method!r}, expected clip or keep-distance")
-    return RunConfig(raw, source, plant, vcu, strategy, soc0, str(cyc.get("name", "nedc")), cap_v, method)
+        raise HilError(
+            f"config cycle.cap_method: unknown {method!r}, expected clip or keep-distance"
+        )
+    return RunConfig(
+        raw, source, plant, vcu, strategy, soc0, str(cyc.get("name", "nedc")), cap_v, method
+    )
 
 
 def _veh_range(name: str) -> tuple:

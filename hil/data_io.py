@@ -20,16 +20,29 @@ BUILTIN_CYCLES: dict[str, tuple[str, tuple[tuple[str, float, float], ...]]] = {
     "nedc": ("nedc.csv", (("ECE-15 x4", 0.0, 780.0), ("EUDC", 780.0, 1179.0))),
     "wltc3a": (
         "wltc_class3a.csv",
-        (("Low", 0.0, 589.0), ("Medium", 589.0, 1022.0), ("High", 1022.0, 1477.0),
-         ("Extra High", 1477.0, 1800.0)),
+        (
+            ("Low", 0.0, 589.0),
+            ("Medium", 589.0, 1022.0),
+            ("High", 1022.0, 1477.0),
+            ("Extra High", 1477.0, 1800.0),
+        ),
     ),  # fmt: skip
     "wltc3b": (
         "wltc_class3b.csv",
-        (("Low", 0.0, 589.0), ("Medium", 589.0, 1022.0), ("High", 1022.0, 1477.0),
-         ("Extra High", 1477.0, 1800.0)),
+        (
+            ("Low", 0.0, 589.0),
+            ("Medium", 589.0, 1022.0),
+            ("High", 1022.0, 1477.0),
+            ("Extra High", 1477.0, 1800.0),
+        ),
     ),  # fmt: skip
 }
-CYCLE_ALIASES = {"wltc": "wltc3b", "wltp": "wltc3b", "wltc_class3a": "wltc3a", "wltc_class3b": "wltc3b"}
+CYCLE_ALIASES = {
+    "wltc": "wltc3b",
+    "wltp": "wltc3b",
+    "wltc_class3a": "wltc3a",
+    "wltc_class3b": "wltc3b",
+}
 
 
 def sha256_of(path: Path) -> str:
@@ -57,7 +70,9 @@ def load_cycle(name_or_path: str) -> Cycle:
         path = Path(name_or_path)
         if path.suffix.lower() != ".csv":
             choices = ", ".join([*BUILTIN_CYCLES, "wltc"])
-            raise HilError(f"unknown cycle {name_or_path!r}: expected one of {choices} or a .csv file")
+            raise HilError(
+                f"unknown cycle {name_or_path!r}: expected one of {choices} or a .csv file"
+            )
         phases = ()
         name = path.stem
     df = _read_csv(path, "cycle")
@@ -74,7 +89,9 @@ def load_cycle(name_or_path: str) -> Cycle:
     for col, arr in (("time_s", t), ("speed_kmh", v)):
         bad = np.flatnonzero(~np.isfinite(arr))
         if bad.size:
-            raise HilError(f"cycle file {path}: column {col} is not a finite number at data row {bad[0] + 1}")
+            raise HilError(
+                f"cycle file {path}: column {col} is not a finite number at data row {bad[0] + 1}"
+            )
     if np.any(np.diff(t) <= 0):
         row = int(np.flatnonzero(np.diff(t) <= 0)[0]) + 2
         raise HilError(f"cycle file {path}: time_s must increase strictly (data row {row})")
@@ -118,10 +135,14 @@ def load_torque_limits(name_or_path: str) -> tuple[np.ndarray, np.ndarray, np.nd
     df = _read_csv(path, "motor limits")
     need = ["speed_rpm", "max_drive_torque_nm", "max_regen_torque_nm"]
     if list(df.columns[:3]) != need:
-        raise HilError(f"motor limits {path}: expected columns {','.join(need)}, found {','.join(map(str, df.columns))}")
+        raise HilError(
+            f"motor limits {path}: expected columns {','.join(need)}, found {','.join(map(str, df.columns))}"
+        )
     arr = df[need].apply(pd.to_numeric, errors="coerce").to_numpy(float)
     if not np.all(np.isfinite(arr)):
-        raise HilError(f"motor limits {path}: not a finite number at data row {np.argwhere(~np.isfinite(arr))[0][0] + 1}")
+        raise HilError(
+            f"motor limits {path}: not a finite number at data row {np.argwhere(~np.isfinite(arr))[0][0] + 1}"
+        )
     _check_axis(path, "speed_rpm", arr[:, 0])
     if np.any(arr[:, 1:] < 0):
         raise HilError(f"motor limits {path}: torque limits must be >= 0 (magnitudes)")

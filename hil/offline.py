@@ -39,7 +39,9 @@ class SimResult:
 def build_vcu(cfg: RunConfig, strategy: SplitStrategy | None = None) -> Vcu:
     """The VCU of a configuration with its strategy (or the one given)."""
     if strategy is None:
-        strategy = make_strategy(cfg.strategy, cfg.plant.motor.efficiency_map, cfg.plant.motor.envelope)
+        strategy = make_strategy(
+            cfg.strategy, cfg.plant.motor.efficiency_map, cfg.plant.motor.envelope
+        )
     return Vcu(cfg.vcu, strategy)
 
 
@@ -128,9 +130,9 @@ def energy_terms_kwh(trace: pd.DataFrame, dt_s: float) -> dict[str, float]:
         "battery_joule": trace["battery_joule_kw"].sum() * h,
         "kinetic": trace["kinetic_power_kw"].sum() * h,
     }
-    s["regen_electric"] = -(
-        trace["em1_power_kw"].clip(upper=0) + trace["em2_power_kw"].clip(upper=0)
-    ).sum() * h
+    s["regen_electric"] = (
+        -(trace["em1_power_kw"].clip(upper=0) + trace["em2_power_kw"].clip(upper=0)).sum() * h
+    )
     return {k: float(v) for k, v in s.items()}
 
 
@@ -153,7 +155,9 @@ def count_switches(trace: pd.DataFrame) -> int:
     return int(np.count_nonzero(np.diff(dual.astype(np.int8))))
 
 
-def summarize(trace: pd.DataFrame, cfg: RunConfig, cycle: Cycle, strategy: str, wall_s: float) -> dict[str, Any]:
+def summarize(
+    trace: pd.DataFrame, cfg: RunConfig, cycle: Cycle, strategy: str, wall_s: float
+) -> dict[str, Any]:
     """The run summary of DESIGN.md 'Results' (saving vs single is added by the caller)."""
     dt = cfg.dt_s
     e = energy_terms_kwh(trace, dt)
@@ -161,7 +165,14 @@ def summarize(trace: pd.DataFrame, cfg: RunConfig, cycle: Cycle, strategy: str, 
     err = trace["speed_kmh"].to_numpy() - trace["speed_desired_kmh"].to_numpy()
     lim = torque_limited(trace, dt)
     free = err[~lim] if (~lim).any() else err
-    sinks = e["motor_loss"] + e["drivetrain_loss"] + e["road_load"] + e["friction_brake"] + e["battery_joule"] + e["kinetic"]
+    sinks = (
+        e["motor_loss"]
+        + e["drivetrain_loss"]
+        + e["road_load"]
+        + e["friction_brake"]
+        + e["battery_joule"]
+        + e["kinetic"]
+    )
     comp = trace["vcu_compute_us"].to_numpy()
     sim_s = len(trace) * dt
     return {
@@ -175,10 +186,14 @@ def summarize(trace: pd.DataFrame, cfg: RunConfig, cycle: Cycle, strategy: str, 
         "distance_km": dist_km,
         "motor_loss_kwh": e["motor_loss"],
         "battery_energy_kwh": e["battery"],
-        "consumption_kwh_per_100km": e["battery"] / dist_km * 100.0 if dist_km > 0 else float("nan"),
+        "consumption_kwh_per_100km": e["battery"] / dist_km * 100.0
+        if dist_km > 0
+        else float("nan"),
         "regen_energy_kwh": e["regen_electric"],
         "friction_brake_kwh": e["friction_brake"],
-        "energy_balance_residual_pct": (e["battery"] - sinks) / e["battery"] * 100.0 if e["battery"] else 0.0,
+        "energy_balance_residual_pct": (e["battery"] - sinks) / e["battery"] * 100.0
+        if e["battery"]
+        else 0.0,
         "soc_start": float(cfg.soc0),
         "soc_end": float(trace["soc"].iloc[-1]),
         "tracking_error_max_kmh": float(np.max(np.abs(err))),

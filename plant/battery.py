@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from plant.motor_map import interp1
+
 
 @dataclass(frozen=True)
 class BatteryParams:
@@ -23,7 +25,7 @@ class BatteryParams:
     soc_max: float = 1.0
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class BatteryStep:
     """Result of one battery step: current (> 0 discharging), terminal voltage, chemical power."""
 
@@ -47,11 +49,11 @@ class Battery:
 
     def ocv_v(self, soc: float) -> float:
         """Pack open-circuit voltage at this SOC."""
-        return float(np.interp(soc, self._soc, self._ocv))
+        return interp1(self._soc, self._ocv, soc)
 
     def resistance_ohm(self, soc: float) -> float:
         """Pack internal resistance at this SOC."""
-        return float(np.interp(soc, self._soc, self._r))
+        return interp1(self._soc, self._r, soc)
 
     def step(self, soc: float, terminal_power_w: float, dt_s: float) -> BatteryStep:
         """Draw ``terminal_power_w`` (> 0 discharging) for ``dt_s`` seconds from ``soc``.

@@ -22,14 +22,14 @@ class DriverParams:
     standstill_brake: float = 0.1  # brake held at standstill when the trace asks for 0 km/h
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class DriverState:
     """Integrator state of the PI."""
 
     integral: float = 0.0
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class DriverCommand:
     """The robot's pedal positions for one step."""
 
@@ -48,11 +48,12 @@ def driver_step(
     max_brake_force_n: float,
     dt_s: float,
 ) -> tuple[DriverCommand, DriverState]:
-    """Pedal and brake for the coming step, aiming at the desired speed at its end."""
+    """Pedal and brake for the coming step: feed-forward takes the trace from its present to
+    its next desired speed, the PI corrects the present tracking error."""
     if speed_desired_next_kmh <= 0.0 and speed_desired_kmh <= 0.0 and speed_kmh < 0.5:
         # Stand still with the brake held, integrator reset (a robot at a red light).
         return DriverCommand(0.0, p.standstill_brake), DriverState(0.0)
-    error = speed_desired_next_kmh - speed_kmh
+    error = speed_desired_kmh - speed_kmh
     if feedforward_force_n >= 0.0:
         ff = feedforward_force_n / max(max_tractive_force_n, 1.0)
     else:

@@ -7,7 +7,7 @@ Both are pure: the state is an immutable value passed in and returned.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -36,7 +36,7 @@ class PlantParams:
     dt_s: float = 0.1
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class PlantState:
     """State between steps."""
 
@@ -49,7 +49,7 @@ class PlantState:
     current_a: float
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Sensed:
     """What the plant's nodes report at the start of step k, and the driver's command."""
 
@@ -59,7 +59,7 @@ class Sensed:
     speed_desired_kmh: float  # target at the end of the step
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class StepRecord:
     """Everything that happened in one step (powers are step means, W; torques Nm)."""
 
@@ -121,10 +121,6 @@ class Plant:
         """Standing vehicle at the start of the cycle with the given SOC."""
         return PlantState(0, 0.0, 0.0, soc0, DriverState(), self.battery.ocv_v(soc0), 0.0)
 
-    # -- axle geometry -----------------------------------------------------------------------
-    def _em1_front(self) -> bool:
-        return self.p.powertrain == "single" and self.p.single_axle == "front"
-
     # -- sensing ------------------------------------------------------------------------------
     def sense(self, s: PlantState) -> Sensed:
         """The driver robot acts on step k; MCUs, BMS and dyno report the state it sees."""
@@ -135,7 +131,9 @@ class Plant:
         n = p.vehicle.motor_speed_rpm(s.speed_mps)
         t1_drive = self.em1.envelope.drive_limit_nm(n)
         t1_regen = self.em1.envelope.regen_limit_nm(n)
-        if self.em2 is not None:
+        if self.em2 is self.em1:  # identical motors on one speed: same limits
+            t2_drive, t2_regen, n2 = t1_drive, t1_regen, n
+        elif self.em2 is not None:
             t2_drive = self.em2.envelope.drive_limit_nm(n)
             t2_regen = self.em2.envelope.regen_limit_nm(n)
             n2 = n
@@ -270,8 +268,3 @@ class Plant:
             brake_fallback=fallback,
         )
         return new, rec
-
-
-def with_soc(state: PlantState, soc: float) -> PlantState:
-    """A copy of the state with another SOC (for studies that start mid-charge)."""
-    return replace(state, soc=soc)

@@ -48,7 +48,7 @@ class VehicleParams:
         return motor_torque_nm * g / self.transmission_efficiency
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class DynamicsStep:
     """One step of the vehicle: speeds, distance, and the forces actually applied."""
 

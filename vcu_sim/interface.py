@@ -22,7 +22,7 @@ class Mode(IntEnum):
     SAFE_STATE = 15
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class VcuInputs:
     """Everything the VCU acquires in one task period (pedals, motors, battery, vehicle)."""
 
@@ -43,7 +43,7 @@ class VcuInputs:
     inputs_valid: bool = True  # False: stale/corrupt data, the VCU goes to its safe state
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class VcuOutputs:
     """The VCU's commands and its reported state for one task period."""
 

@@ -62,7 +62,7 @@ def exhaustive(sa, ta, tab, n1, n2, td, lo, hi, step):  # pragma: no cover - com
 @numba.njit(cache=True)
 def swarm(
     sa, ta, tab, n1, n2, td, lo, hi,
-    adaptive,
+    adaptive, seed_bounds,
     w_max, w_min, c1_min, c1_max, c_sum, v_min, v_max,
     r_init, v_init, r1, r2,
     hist_gbest, hist_fit,
@@ -99,6 +99,13 @@ def swarm(
             g = i
     gbest = pbest[g]
     gbest_f = pbest_f[g]
+    if seed_bounds:
+        # The ends of the range are the single-motor and the limit split: candidates for gBest.
+        for a in (lo, hi):
+            f = fitness(sa, ta, tab, n1, n2, td, a)
+            if f > gbest_f:
+                gbest_f = f
+                gbest = a
     for t in range(maxgen):
         if adaptive:
             prog = t / (maxgen - 1) if maxgen > 1 else 1.0

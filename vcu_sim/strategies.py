@@ -32,6 +32,7 @@ class SwarmParams:
     c_sum: float = 3.0
     v_min: float = -0.25
     v_max: float = 0.25
+    seed_bounds: bool = True  # our addition: alpha = lo and hi offered as gBest candidates
 
 
 @dataclass(frozen=True)
@@ -146,13 +147,23 @@ class Swarm(SplitStrategy):
         if adaptive:
             s = params.anlpso
             self._size, self._gen = s.sizepop, s.maxgen
-            self._coef = (s.inertia_max, s.inertia_min, s.c1_min, s.c1_max, s.c_sum, s.v_min, s.v_max)
+            self._coef = (
+                s.inertia_max,
+                s.inertia_min,
+                s.c1_min,
+                s.c1_max,
+                s.c_sum,
+                s.v_min,
+                s.v_max,
+            )
+            self._seed_bounds = s.seed_bounds
             self.alpha_max = s.alpha_max
             self._alpha_min = s.alpha_min
         else:
             s = params.pso
             self._size, self._gen = s.sizepop, s.maxgen
             self._coef = (s.inertia, s.inertia, s.c1, s.c1, s.c1 + s.c2, s.v_min, s.v_max)
+            self._seed_bounds = False
             self._alpha_min = 0.0
         self._no_hist = np.empty(0)
 
@@ -173,7 +184,7 @@ class Swarm(SplitStrategy):
         r2 = r[2 * size + gen * size :].reshape(gen, size)
         hg = np.empty(gen) if history else self._no_hist
         hf = np.empty(gen) if history else self._no_hist
-        a, f = k.swarm(*self._m, n1, n2, td, lo, hi, self.adaptive, *self._coef,
+        a, f = k.swarm(*self._m, n1, n2, td, lo, hi, self.adaptive, self._seed_bounds, *self._coef,
                        r_init, v_init, r1, r2, hg, hf)  # fmt: skip
         return float(a), float(f), hg, hf
 
@@ -186,9 +197,13 @@ class Table(SplitStrategy):
     def __init__(self, emap, params, envelope: TorqueEnvelope):
         super().__init__(emap, params)
         n_max = float(envelope.speed_rpm[-1])
-        self.n_axis = np.arange(0.0, n_max + params.table_speed_step_rpm, params.table_speed_step_rpm)
+        self.n_axis = np.arange(
+            0.0, n_max + params.table_speed_step_rpm, params.table_speed_step_rpm
+        )
         t_top = 2.0 * float(np.max(envelope.max_drive_nm))
-        self.t_axis = np.arange(0.0, t_top + params.table_torque_step_nm, params.table_torque_step_nm)
+        self.t_axis = np.arange(
+            0.0, t_top + params.table_torque_step_nm, params.table_torque_step_nm
+        )
         t_max = np.interp(self.n_axis, envelope.speed_rpm, envelope.max_drive_nm)
         self.alpha_table = k.build_table(*self._m, self.n_axis, self.t_axis, t_max, 0.5,
                                          params.optimal_step)  # fmt: skip

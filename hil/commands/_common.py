@@ -1,0 +1,120 @@
+"""Arguments shared by the commands that run a configuration, and summary printing."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+from hil.config import RunConfig, load_config, parse_override
+from hil.errors import HilError
+from vcu_sim.strategies import STRATEGIES
+
+
+def add_config_arguments(
+    p: argparse.ArgumentParser, *, strategy_default: str | None = None
+) -> None:
+    """Options that pick and override the vehicle configuration (defaults: the TOML's)."""
+    g = p.add_argument_group("configuration (defaults from the vehicle TOML)")
+    g.add_argument("--config", metavar="FILE", help="vehicle TOML (default: the paper's vehicle)")
+    g.add_argument("--cycle", help="nedc | wltc3a | wltc3b | wltc | path to a time_s,speed_kmh CSV")
+    g.add_argument("--strategy", default=strategy_default, help=" | ".join(STRATEGIES))
+    g.add_argument("--powertrain", choices=("dual", "single"))
+    g.add_argument("--no-regen", action="store_true", help="hydraulic braking only")
+    g.add_argument("--soc0", type=float, metavar="SOC", help="initial SOC in [0, 1]")
+    g.add_argument("--seed", type=int, help="seed of the stochastic strategies")
+    g.add_argument("--step", type=float, metavar="S", help="simulation step in s (paper: 0.1)")
+    g.add_argument("--cap", metavar="KMH", help="speed cap in km/h, or 'none' (paper: 85)")
+    g.add_argument("--cap-method", choices=("clip", "keep-distance"))
+    g.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override any config value (repeatable), e.g. --set vehicle.mass_kg=2100")  # fmt: skip
+
+
+def config_from_args(args: argparse.Namespace) -> RunConfig:
+    """The configuration the options describe (HilError on a bad value)."""
+    ov: dict[str, Any] = dict(parse_override(s) for s in args.set)
+    named = {
+        "cycle.name": args.cycle,
+        "strategy.name": args.strategy,
+        "powertrain.type": args.powertrain,
+        "simulation.soc_initial": args.soc0,
+        "strategy.seed": args.seed,
+        "simulation.step_s": args.step,
+        "cycle.cap_method": args.cap_method,
+    }
+    if args.cap is not None:
+        named["cycle.speed_cap_kmh"] = (
+            0.0 if args.cap.lower() == "none" else _float(args.cap, "--cap")
+        )
+    if args.no_regen:
+        named["vcu.regen"] = False
+    ov.update({k: v for k, v in named.items() if v is not None})
+    return load_config(args.config, ov)
+
+
+def _float(text: str, option: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise HilError(f"{option} {text!r}: expected a number") from None
+
+
+def run_dir(root: str | Path, kind: str, *names: str) -> Path:
+    """A new, unique output folder ``<root>/<YYYYmmdd-HHMMSS>-<kind>-<names>``."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    base = Path(root) / "-".join([stamp, kind, *[n.replace("@", "_") for n in names]])
+    path, i = base, 1
+    while path.exists():
+        i += 1
+        path = base.with_name(f"{base.name}-{i}")
+    path.mkdir(parents=True)
+    return path
+
+
+SUMMARY_LABELS = {
+    "cycle": ("cycle", ""),
+    "strategy": ("strategy", ""),
+    "powertrain": ("powertrain", ""),
+    "distance_km": ("distance", "km"),
+    "motor_loss_kwh": ("total motor loss", "kWh"),
+    "battery_energy_kwh": ("battery energy", "kWh"),
+    "consumption_kwh_per_100km": ("consumption", "kWh/100 km"),
+    "saving_vs_single_pct": ("saving vs single-motor", "%"),
+    "regen_energy_kwh": ("regenerated (electric)", "kWh"),
+    "friction_brake_kwh": ("friction braking", "kWh"),
+    "soc_end": ("SOC at the end", ""),
+    "tracking_error_max_unlimited_kmh": ("tracking error max (not torque-limited)", "km/h"),
+    "tracking_error_rms_kmh": ("tracking error RMS", "km/h"),
+    "single_dual_switches": ("single/dual switches", ""),
+    "vcu_compute_median_us": ("VCU step median", "us"),
+    "vcu_compute_p99_us": ("VCU step p99", "us"),
+    "compute_s_per_sim_s": ("VCU compute per simulated second", "s"),
+    "energy_balance_residual_pct": ("energy balance residual", "%"),
+    "wall_s": ("wall time", "s"),
+}
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """The summary as aligned lines for the terminal."""
+    lines = []
+    for key, (label, unit) in SUMMARY_LABELS.items():
+        if key not in summary:
+            continue
+        v = summary[key]
+        if isinstance(v, float):
+            v = f"{v:.4g}" if abs(v) < 1e-3 or abs(v) >= 1e4 else f"{v:.4f}".rstrip("0").rstrip(".")
+        lines.append(f"  {label:<42} {v} {unit}".rstrip())
+    return "\n".join(lines)
+
+
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    """JSON with NaN written as null, atomically (tmp + rename)."""
+    clean = {
+        k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in data.items()
+    }
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(clean, indent=2, default=str) + "\n")
+    tmp.replace(path)

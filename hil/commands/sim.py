@@ -1,0 +1,72 @@
+"""``hil sim``: one cycle offline (plant and VCU in one process), summary, trace and JSON."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from hil.commands._common import (
+    add_config_arguments,
+    config_from_args,
+    format_summary,
+    run_dir,
+    write_json,
+)
+from hil.offline import SimResult, simulate, single_config
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sim", help="run one cycle offline and print the summary",
+                       description="Run a drive cycle offline: plant and VCU in one process.")  # fmt: skip
+    add_config_arguments(p)
+    p.add_argument("--out", metavar="DIR", help="output folder (default: recordings/<run-id>)")
+    p.add_argument("--trace-format", choices=("parquet", "csv"), default="parquet")
+    p.add_argument("--no-compare", action="store_true", help="skip the single-motor reference run")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    try:
+        from hil.rerun_log import add_rerun_arguments
+    except ImportError:
+        pass
+    else:
+        add_rerun_arguments(p)
+    p.set_defaults(func=run)
+
+
+def run_with_reference(cfg, *, progress: bool = True, compare: bool = True) -> SimResult:
+    """The run, plus the single-motor run of the same cycle for the saving figure."""
+    result = simulate(cfg, progress=progress)
+    if compare and cfg.plant.powertrain == "dual":
+        ref = simulate(single_config(cfg), progress=False)
+        c_ref = ref.summary["consumption_kwh_per_100km"]
+        c = result.summary["consumption_kwh_per_100km"]
+        result.summary["single_consumption_kwh_per_100km"] = c_ref
+        result.summary["saving_vs_single_pct"] = (c_ref - c) / c_ref * 100.0
+    return result
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = config_from_args(args)
+    result = run_with_reference(cfg, progress=not args.quiet and sys.stderr.isatty(),
+                                compare=not args.no_compare)  # fmt: skip
+    s = result.summary
+    out = Path(args.out) if args.out else run_dir("recordings", "sim", s["cycle"], s["strategy"])
+    out.mkdir(parents=True, exist_ok=True)
+    trace_path = out / f"trace.{args.trace_format}"
+    if args.trace_format == "parquet":
+        result.trace.to_parquet(trace_path, index=False)
+    else:
+        result.trace.to_csv(trace_path, index=False)
+    write_json(out / "summary.json", {**s, "config": cfg.source})
+    opts = getattr(args, "rerun", None)
+    if opts is not None and opts.enabled:
+        from hil.rerun_log import close_recording, log_trace, open_recording
+
+        rec = open_recording("hil", None, opts)
+        log_trace(rec, result.trace)
+        close_recording(rec)
+    print(f"hil sim: {s['cycle']} / {s['strategy']} / {s['powertrain']}"
+          f"{'' if s['regen'] else ' / no regen'}")  # fmt: skip
+    print(format_summary(s))
+    print(f"  trace: {trace_path}\n  summary: {out / 'summary.json'}")
+    return 0
