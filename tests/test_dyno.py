@@ -1,0 +1,358 @@
+"""hil.dyno: loading measured dynamometer data and validating a simulated trace against it."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from hil import dyno
+from hil.errors import HilError
+
+HEADER = "Time[s],Velocity[km/h],SOC[%],Current[A],Voltage[V]"
+
+
+def write(path: Path, text: str) -> Path:
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def nedc_like(dt: float = 0.1, duration: float = 200.0) -> tuple[np.ndarray, np.ndarray]:
+    """A trapezoid speed profile: 0 -> 50 km/h -> hold -> 0, with stops either side."""
+    t = np.arange(0.0, duration + dt / 2, dt)
+    v = np.interp(t, [0, 20, 60, 120, 160, duration], [0, 0, 50, 50, 0, 0])
+    return t, v
+
+
+def sim_trace(dt: float = 0.1, duration: float = 200.0) -> pd.DataFrame:
+    t, v = nedc_like(dt, duration)
+    return pd.DataFrame(
+        {
+            "time_s": t,
+            "speed_desired_kmh": v,
+            "speed_kmh": v,
+            "soc": 0.9 - 0.01 * t / duration,
+            "battery_current_a": np.full(len(t), 10.0),
+            "battery_voltage_v": np.full(len(t), 100.0),
+        }
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# loading
+
+
+def test_load_csv_with_units_in_headers(tmp_path: Path):
+    path = write(
+        tmp_path / "d.csv",
+        "# SYNTHETIC test data\n"
+        f"{HEADER}\n0,0,90.0,1.5,118.0\n1,3.6,89.6,20,117.5\n2,7.2,89.6,30,117.0\n",
+    )
+    d = dyno.load_dyno(path)
+    np.testing.assert_allclose(d.time_s, [0, 1, 2])
+    np.testing.assert_allclose(d.speed_kmh, [0, 3.6, 7.2])
+    np.testing.assert_allclose(d.soc, [0.9, 0.896, 0.896])
+    np.testing.assert_allclose(d.current_a, [1.5, 20, 30])
+    np.testing.assert_allclose(d.voltage_v, [118.0, 117.5, 117.0])
+    assert d.units == {"time": "s", "speed": "km/h", "soc": "%", "current": "A", "voltage": "V"}
+    assert d.columns["speed"] == "Velocity[km/h]"
+    assert d.comments == ["SYNTHETIC test data"]
+    assert d.notes == []
+    assert d.duration_s == 2.0
+    frame = d.to_frame()
+    assert list(frame.columns) == [
+        "time_s",
+        "speed_dyno_kmh",
+        "soc_dyno",
+        "battery_current_dyno_a",
+        "battery_voltage_dyno_v",
+    ]
+
+
+def test_map_and_units_convert(tmp_path: Path):
+    path = write(tmp_path / "d.csv", "t_ms,vel,Ladezustand\n0,0,0.9\n500,10,0.89\n1000,20,0.88\n")
+    d = dyno.load_dyno(
+        path,
+        column_map={"time": "t_ms", "speed": "vel", "soc": "Ladezustand"},
+        units={"time": "ms", "speed": "mph"},
+    )
+    np.testing.assert_allclose(d.time_s, [0, 0.5, 1.0])
+    np.testing.assert_allclose(d.speed_kmh, [0, 16.09344, 32.18688])
+    np.testing.assert_allclose(d.soc, [0.9, 0.89, 0.88])
+    d2 = dyno.load_dyno(path, {"time": "t_ms", "speed": "vel"}, {"time": "min", "speed": "m/s"})
+    np.testing.assert_allclose(d2.time_s, [0, 30000, 60000])
+    np.testing.assert_allclose(d2.speed_kmh, [0, 36, 72])
+    assert d2.soc is None  # 'Ladezustand' is not a known name and not mapped
+
+
+def test_map_option_and_file(tmp_path: Path):
+    assert dyno.parse_mapping("time=Time[s], speed=Velocity,soc=SOC") == {
+        "time": "Time[s]",
+        "speed": "Velocity",
+        "soc": "SOC",
+    }
+    with pytest.raises(HilError, match="--map: unknown field 'rpm'"):
+        dyno.parse_mapping("rpm=n")
+    with pytest.raises(HilError, match="FIELD=VALUE"):
+        dyno.parse_mapping("speed")
+    toml = write(
+        tmp_path / "m.toml",
+        '[columns]\ntime = "Zeit"\nspeed = "V_Fzg"\n[units]\nspeed = "m/s"\nsoc = "percent"\n',
+    )
+    cols, units = dyno.load_map_file(toml)
+    assert cols == {"time": "Zeit", "speed": "V_Fzg"}
+    assert units == {"speed": "m/s", "soc": "percent"}
+    with pytest.raises(HilError, match=r"\[columns\] has unknown field"):
+        dyno.load_map_file(write(tmp_path / "bad.toml", '[columns]\nrpm = "n"\n'))
+    with pytest.raises(HilError, match="not valid TOML"):
+        dyno.load_map_file(write(tmp_path / "bad2.toml", "[columns\n"))
+    with pytest.raises(HilError, match="does not exist"):
+        dyno.load_map_file(tmp_path / "nope.toml")
+
+
+def test_missing_columns_list_what_was_found(tmp_path: Path):
+    path = write(tmp_path / "d.csv", "Zeit,Drehzahl\n0,1\n1,2\n")
+    with pytest.raises(HilError, match=r"no speed column.*columns found: Zeit, Drehzahl"):
+        dyno.load_dyno(path)
+    other = write(tmp_path / "e.csv", "Stamp,Drehzahl\n0,1\n1,2\n")
+    with pytest.raises(HilError, match=r"no time and no speed column.*found: Stamp, Drehzahl"):
+        dyno.load_dyno(other)
+    with pytest.raises(HilError, match=r"no column 'Velocity' for speed.*columns found: Zeit"):
+        dyno.load_dyno(path, {"time": "Zeit", "speed": "Velocity"})
+
+
+def test_wrong_units_are_errors(tmp_path: Path):
+    path = write(tmp_path / "d.csv", "Time[s],Velocity[furlong/fortnight]\n0,0\n1,1\n")
+    with pytest.raises(HilError, match=r"unit 'furlong/fortnight'.*expected km/h, m/s or mph"):
+        dyno.load_dyno(path)
+    ok = dyno.load_dyno(path, units={"speed": "km/h"})  # an override wins over the header
+    np.testing.assert_allclose(ok.speed_kmh, [0, 1])
+    path = write(tmp_path / "s.csv", "Time[s],Velocity,SOC\n0,0,90\n1,1,89\n")
+    with pytest.raises(HilError, match=r"soc column 'SOC' reaches 90 in unit 'fraction'"):
+        dyno.load_dyno(path, units={"soc": "fraction"})
+    with pytest.raises(HilError, match=r"unit 'h' of column 'Time\[s\]'"):
+        dyno.load_dyno(path, units={"time": "h"})
+
+
+def test_empty_files_are_errors(tmp_path: Path):
+    for name, text in (
+        ("a.csv", ""),
+        ("b.csv", "# only a comment\n"),
+        ("c.csv", f"{HEADER}\n"),
+    ):
+        with pytest.raises(HilError, match="empty|no data rows"):
+            dyno.load_dyno(write(tmp_path / name, text))
+    with pytest.raises(HilError, match="does not exist"):
+        dyno.load_dyno(tmp_path / "missing.csv")
+    with pytest.raises(HilError, match="unknown format '.json'"):
+        dyno.load_dyno(write(tmp_path / "x.json", "{}"))
+
+
+def test_percent_is_detected_and_said(tmp_path: Path, caplog):
+    path = write(tmp_path / "d.csv", "time,speed,soc\n0,0,90\n1,1,89.6\n")
+    with caplog.at_level(logging.INFO, logger="hil.dyno"):
+        d = dyno.load_dyno(path)
+    np.testing.assert_allclose(d.soc, [0.9, 0.896])
+    assert d.units["soc"] == "percent"
+    assert any("peaks at 90, read as percent" in r.getMessage() for r in caplog.records)
+    frac = dyno.load_dyno(write(tmp_path / "f.csv", "time,speed,soc\n0,0,0.9\n1,1,0.896\n"))
+    assert frac.units["soc"] == "fraction"
+    np.testing.assert_allclose(frac.soc, [0.9, 0.896])
+
+
+def test_bad_time_and_nans_warn_with_counts(tmp_path: Path, caplog):
+    rows = [
+        (0, 0, 90),
+        (1, 1, 90),
+        (3, 3, 90),  # out of order
+        (2, 2, 90),
+        (2, 2.5, 90),  # duplicate of t = 2
+        (4, 4, "nan"),
+        (5, 5, 89.6),
+        (6, "", 89.6),  # no speed: dropped
+        (12, 12, 89.2),  # gap of 7 s after t = 5
+        (13, 13, 89.2),
+    ]
+    text = "Time[s],Velocity[km/h],SOC[%]\n" + "\n".join(",".join(map(str, r)) for r in rows)
+    with caplog.at_level(logging.WARNING, logger="hil.dyno"):
+        d = dyno.load_dyno(write(tmp_path / "d.csv", text))
+    np.testing.assert_allclose(d.time_s, [0, 1, 2, 3, 4, 5, 12, 13])
+    np.testing.assert_allclose(d.speed_kmh, [0, 1, 2, 3, 4, 5, 12, 13])
+    assert np.isnan(d.soc[4]) and d.soc[5] == pytest.approx(0.896)
+    notes = " | ".join(d.notes)
+    assert "1 NaN speed value(s)" in notes
+    assert "1 NaN soc value(s)" in notes
+    assert "time goes back 1 time(s)" in notes
+    assert "1 duplicated time stamp(s)" in notes
+    assert "1 gap(s) longer than 2x the median step 1 s (longest 7 s at t = 5 s)" in notes
+    assert len([r for r in caplog.records if r.levelno == logging.WARNING]) == len(d.notes) == 5
+
+
+def test_semicolons_decimal_commas_and_a_units_row(tmp_path: Path):
+    text = "Zeit;Geschwindigkeit;SOC\ns;km/h;%\n0,0;0,0;90,0\n0,5;1,5;89,9\n1,0;3,0;89,8\n"
+    d = dyno.load_dyno(
+        write(tmp_path / "d.csv", text), {"time": "Zeit", "speed": "Geschwindigkeit"}
+    )
+    np.testing.assert_allclose(d.time_s, [0, 0.5, 1.0])
+    np.testing.assert_allclose(d.speed_kmh, [0, 1.5, 3.0])
+    np.testing.assert_allclose(d.soc, [0.9, 0.899, 0.898])
+    assert d.units == {"time": "s", "speed": "km/h", "soc": "%"}
+
+
+def test_xlsx(tmp_path: Path):
+    openpyxl = pytest.importorskip("openpyxl")
+    wb = openpyxl.Workbook()
+    ws = wb.active
+    ws.append(["# SYNTHETIC workbook"])
+    ws.append(["Time[min]", "Velocity[m/s]", "SOC[%]"])
+    for row in ((0, 0, 90), (0.5, 10, 89.6), (1, 20, 89.2)):
+        ws.append(list(row))
+    path = tmp_path / "d.xlsx"
+    wb.save(path)
+    d = dyno.load_dyno(path)
+    np.testing.assert_allclose(d.time_s, [0, 30, 60])
+    np.testing.assert_allclose(d.speed_kmh, [0, 36, 72])
+    np.testing.assert_allclose(d.soc, [0.9, 0.896, 0.892])
+    assert d.comments == ["SYNTHETIC workbook"]
+
+
+# ---------------------------------------------------------------------------------------------
+# validation
+
+
+def make_dyno(trace: pd.DataFrame, *, lag_s=0.0, bias=0.0, step_s=1.0, soc_q=None, ui=False):
+    t = np.arange(trace.time_s.iloc[0], trace.time_s.iloc[-1] + 1e-9, step_s)
+    v = np.interp(t - lag_s, trace.time_s, trace.speed_kmh) + bias
+    soc = np.interp(t, trace.time_s, trace.soc)
+    if soc_q:
+        soc = np.floor(soc / soc_q + 1e-9) * soc_q
+    kw = {}
+    if ui:
+        kw = {"current_a": np.full(len(t), 11.0), "voltage_v": np.full(len(t), 100.0)}
+    return dyno.DynoData(time_s=t, speed_kmh=v, soc=soc, source="test", **kw)
+
+
+def test_validate_identical_data_is_perfect():
+    tr = sim_trace()
+    r = dyno.validate(tr, make_dyno(tr, step_s=0.1))
+    assert r.n_samples == len(tr) == 2001
+    assert r.overlap_s == pytest.approx(200.0)
+    assert r.offset_s == pytest.approx(0.0, abs=0.01)
+    assert r.speed_rmse_dyno_vs_sim_kmh == pytest.approx(0.0, abs=1e-9)
+    assert r.inside_tolerance_sim == 1.0 and r.inside_tolerance_dyno == 1.0
+    assert r.soc_end_error == pytest.approx(0.0, abs=1e-12)
+    assert r.energy_error_pct == pytest.approx(0.0, abs=1e-9)
+
+
+def test_validate_bias_lag_soc_and_energy():
+    tr = sim_trace()
+    d = make_dyno(tr, lag_s=0.3, bias=0.5, soc_q=0.004)
+    r = dyno.validate(tr, d)
+    # lag 0.3 s on ramps of 50 km/h / 40 s = 1.25 km/h/s -> +-0.375 km/h on top of the bias
+    assert r.offset_s == pytest.approx(0.3, abs=0.05)
+    assert not r.offset_applied
+    assert 0.5 <= r.speed_rmse_dyno_vs_sim_kmh <= 0.56
+    assert r.speed_max_dyno_vs_sim_kmh == pytest.approx(0.5 + 0.375, abs=0.02)
+    assert r.speed_rmse_sim_vs_desired_kmh == 0.0
+    applied = dyno.validate(tr, d, apply_offset=True)
+    assert applied.offset_applied
+    assert applied.speed_rmse_dyno_vs_sim_kmh == pytest.approx(0.5, abs=0.01)
+    # SOC: sim 0.90 -> 0.89; dyno quantised to 0.4 %: 0.900 -> 0.888
+    assert r.soc_end_sim == pytest.approx(0.89)
+    assert r.soc_end_dyno == pytest.approx(0.888)
+    assert r.soc_end_error == pytest.approx(0.002)
+    scale = 375 * 115.2 / 1000
+    assert r.energy_sim_kwh == pytest.approx(0.01 * scale)
+    assert r.energy_dyno_kwh == pytest.approx(0.012 * scale)
+    assert r.energy_error_pct == pytest.approx(100 * (0.010 - 0.012) / 0.012)
+    assert r.energy_method.startswith("ΔSOC")
+
+
+def test_validate_energy_from_current_and_voltage():
+    tr = sim_trace()
+    r = dyno.validate(tr, make_dyno(tr, ui=True))
+    assert r.energy_method == "∫U·I dt"
+    # 1000 W vs 1100 W over 200 s
+    assert r.energy_sim_kwh == pytest.approx(1000 * 200 / 3.6e6)
+    assert r.energy_dyno_kwh == pytest.approx(1100 * 200 / 3.6e6)
+    assert r.energy_error_pct == pytest.approx(-100 / 11)
+
+
+def test_validate_runs_on_the_overlap(caplog):
+    tr = sim_trace()
+    d = make_dyno(tr)
+    keep = d.time_s <= 120.0
+    short = dyno.DynoData(time_s=d.time_s[keep], speed_kmh=d.speed_kmh[keep], soc=d.soc[keep])
+    with caplog.at_level(logging.WARNING, logger="hil.dyno"):
+        r = dyno.validate(tr, short, estimate_time_offset=False)
+    assert r.offset_s is None
+    assert r.overlap_start_s == 0.0 and r.overlap_end_s == pytest.approx(120.0)
+    assert r.n_samples == 1201
+    assert r.dyno_duration_s == 120.0 and r.sim_duration_s == pytest.approx(200.0)
+    assert any("overlap 0.0..120.0 s" in n for n in r.notes)
+    assert any("overlap" in rec.getMessage() for rec in caplog.records)
+    assert r.soc_end_sim == pytest.approx(0.9 - 0.01 * 120 / 200)
+    late = dyno.DynoData(time_s=d.time_s + 500, speed_kmh=d.speed_kmh)
+    with pytest.raises(HilError, match="no time overlap"):
+        dyno.validate(tr, late, estimate_time_offset=False)
+
+
+def test_inside_tolerance_band_and_window():
+    t = np.round(np.arange(0, 10.01, 0.1), 10)
+    desired = np.where(t >= 5.0, 10.0, 0.0)
+    actual = desired.copy()
+    i = {round(x, 1): k for k, x in enumerate(t)}
+    actual[i[4.0]] = 10.0  # desired is 10 at t = 5.0, within 1 s: inside
+    actual[i[3.8]] = 10.0  # desired <= 0 in [2.8, 4.8] (and 1 at most by 4.9): outside
+    actual[i[1.0]] = 1.9  # within 2 km/h of 0: inside
+    actual[i[2.0]] = 2.1  # outside
+    actual[i[9.0]] = 7.9  # 10 - 2.1: outside
+    inside = dyno.inside_tolerance(t, actual, desired, 2.0, 1.0)
+    assert inside[i[4.0]] and inside[i[1.0]]
+    assert not inside[i[3.8]] and not inside[i[2.0]] and not inside[i[9.0]]
+    assert int((~inside).sum()) == 3
+
+
+def test_report_markdown_and_dict():
+    tr = sim_trace()
+    r = dyno.validate(tr, make_dyno(tr, bias=0.5, soc_q=0.004))
+    d = r.to_dict()
+    assert d["overlap_s"] == pytest.approx(200.0)
+    assert d["speed_rmse_dyno_vs_sim_kmh"] == pytest.approx(0.5, abs=1e-6)
+    md = r.to_markdown()
+    assert "| dyno vs simulation | 0.500 | 0.500 |" in md
+    assert "| SOC at end | 89.00 % | 88.80 % | +0.20 pp |" in md
+    assert "## Notes" in md
+
+
+def test_can_log_is_accepted(tmp_path: Path):
+    """A candump log of DYNO_Driver and BMS_Status frames, decoded with the project DBC."""
+    logdecode = pytest.importorskip("hil.logdecode")
+    if not hasattr(logdecode, "decode_frames"):
+        pytest.skip("hil.logdecode.decode_frames not there yet")
+    codec = pytest.importorskip("hil.codec")
+    db = codec.load_dbc()
+    lines = []
+    for k in range(50):
+        t = 1000.0 + 0.1 * k
+        for name, values in (
+            ("DYNO_Driver", {"accel_pedal": 0.1, "brake_cmd": 0.0, "vehicle_speed_kmh": 0.5 * k}),
+            ("BMS_Status", {"soc": 0.9 - 0.0001 * k, "pack_voltage_v": 118.0, "pack_current_a": 5}),
+        ):
+            msg = db.get_message_by_name(name)
+            full = {s.name: 0 for s in msg.signals}
+            full.update(values)
+            full[f"{name.lower()}_counter"] = k % 16
+            data = bytearray(msg.encode(full, strict=False))
+            data[0] = codec.e2e_crc(msg.frame_id, bytes(data))
+            lines.append(f"({t:.6f}) vcan0 {msg.frame_id:03X}#{data.hex().upper()}")
+    path = write(tmp_path / "dyno.log", "\n".join(lines) + "\n")
+    d = dyno.load_dyno(path)
+    assert len(d.time_s) == 50
+    np.testing.assert_allclose(d.time_s[:3], [0, 0.1, 0.2], atol=1e-6)
+    np.testing.assert_allclose(d.speed_kmh[10], 5.0, atol=0.01)
+    np.testing.assert_allclose(d.soc[10], 0.899, atol=1e-4)
+    np.testing.assert_allclose(d.voltage_v[10], 118.0, atol=0.01)
