@@ -356,3 +356,64 @@ def test_can_log_is_accepted(tmp_path: Path):
     np.testing.assert_allclose(d.speed_kmh[10], 5.0, atol=0.01)
     np.testing.assert_allclose(d.soc[10], 0.899, atol=1e-4)
     np.testing.assert_allclose(d.voltage_v[10], 118.0, atol=0.01)
+
+
+# ---------------------------------------------------------------------------------------------
+# the sample file and the command
+
+SAMPLE = (
+    Path(__file__).resolve().parents[1] / "hil" / "data" / "samples" / "dyno_nedc_synthetic.csv"
+)
+
+
+def test_sample_is_plainly_synthetic():
+    first = SAMPLE.read_text(encoding="utf-8").splitlines()[0]
+    assert "SYNTHETIC" in first and "NOT MEASURED" in first
+    d = dyno.load_dyno(SAMPLE)
+    assert len(d.time_s) == 1180 and d.time_s[-1] == 1179.0
+    assert d.notes == []
+    assert d.comments[0].startswith("SYNTHETIC")
+    steps = d.soc / 0.004
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-6)  # the BMS's 0.4 % ladder
+    assert d.soc[0] == pytest.approx(0.9)
+    assert d.current_a is not None and d.voltage_v is not None
+
+
+def test_validate_command_on_the_sample(tmp_path: Path, capsys):
+    pytest.importorskip("hil.offline")
+    from hil.cli import main
+    from hil.rerun_log import read_rrd
+
+    rrd = tmp_path / "val.rrd"
+    argv = ["validate", "--dyno", str(SAMPLE), "--cycle", "nedc", "--strategy", "even"]
+    argv += ["--no-regen", "--soc0", "0.9", "--out", str(tmp_path), "--rerun", "save", str(rrd)]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "| dyno vs simulation |" in printed and "84.87 %" in printed  # the paper's number
+    report = (tmp_path / "REPORT-validation.md").read_text(encoding="utf-8")
+    assert "SYNTHETIC" in report
+    assert (tmp_path / "validation.png").stat().st_size > 20_000
+    import json
+
+    res = json.loads((tmp_path / "validation.json").read_text())
+    assert res["offset_s"] == pytest.approx(0.3, abs=0.1)  # the generator's lag
+    assert abs(res["soc_end_error"]) <= 0.002 + 1e-9  # half a 0.4 % BMS step
+    assert res["speed_rmse_dyno_vs_sim_kmh"] < 0.7  # noise 0.3 + lag 0.3 s on ramps
+    assert res["inside_tolerance_dyno"] > 0.99
+    assert abs(res["energy_error_pct"]) < 3.0
+    assert res["energy_method"] == "∫U·I dt"
+    assert res["overlap_s"] == pytest.approx(1178.9)
+    back = read_rrd(rrd, ["vehicle/speed/dyno", "battery/soc_dyno", "vcu/alpha"])
+    assert int(back["vehicle/speed/dyno"].notna().sum()) == 1180
+    assert int(back["battery/soc_dyno"].notna().sum()) == 1180
+    assert int(back["vcu/alpha"].notna().sum()) == 11790
+
+
+def test_validate_command_bad_map_is_one_line(tmp_path: Path, capsys):
+    from hil.cli import main
+
+    argv = ["validate", "--dyno", str(SAMPLE), "--map", "speed=Speed", "--out", str(tmp_path)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0
+    assert "no column 'Speed' for speed" in err and "Velocity[km/h]" in err
