@@ -1,10 +1,11 @@
 """The E2E layer around cantools: alive counters, CRC-8 (SAE J1850), timeouts and clamping.
 
 Every message of ``dbc/dual_ev.dbc`` carries ``<msg>_crc`` in byte 0 and ``<msg>_counter`` in the
-low nibble of byte 1 (docs/architecture.md). cantools packs and unpacks the signals; this module
-fills the counter and CRC on send (:class:`Encoder`) and checks them, plus freshness, on receipt
-(:class:`Receiver`). Metadata is compiled once per object, so the per-frame paths do no DBC
-look-ups by name.
+low nibble of byte 1 (docs/architecture.md). cantools parses the DBC and does not fill counters or
+CRCs; this module does, on send (:class:`Encoder`), and checks them plus freshness on receipt
+(:class:`Receiver`). Per-message metadata is compiled once per object: Intel integer signals are
+packed with precompiled shifts, bit for bit as cantools' ``Message.encode``/``decode`` would
+(tested), other layouts go through cantools; the per-frame paths do no DBC look-ups by name.
 """
 
 from __future__ import annotations
