@@ -1,0 +1,477 @@
+"""Record every HIL run: the bus as a CAN log (python-can writers) and ``run.json`` beside it.
+
+A run lives in ``recordings/<YYYYmmdd-HHMMSS>-<prefix>/`` (:func:`new_run_dir`):
+
+- ``bus.<ext>``: every frame, written by :class:`Recorder` through python-can's writers (candump
+  ``.log`` by default; ``.asc``, ``.blf``, ``.csv``, ``.trc``, ``.mf4`` on request). The file is
+  flushed every ``flush_every`` frames, every ``flush_interval_s`` seconds and on stop, so a killed
+  process leaves a log python-can reads up to the last flush. ``.mf4`` is only written on stop
+  (asammdf keeps it in memory), so an ``.mf4`` recording also streams a candump ``bus.log``.
+- ``run.json``: :class:`RunInfo`, rewritten atomically (tmp file + rename) at start
+  (``status: running``) and at the end (``completed`` with the summary, or ``interrupted`` with
+  the reason: ``SIGINT``, ``SIGTERM``, ``peer died``, ``exception: ...``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import dataclasses
+import datetime as _dt
+import hashlib
+import json
+import logging
+import os
+import platform
+import re
+import signal
+import threading
+import time
+from collections.abc import Iterator, Mapping
+from importlib import metadata
+from pathlib import Path
+from types import FrameType, TracebackType
+from typing import Any
+
+import can
+
+from hil.errors import HilError
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "FORMATS",
+    "RUN_JSON",
+    "Recorder",
+    "RunInfo",
+    "RunInterrupted",
+    "new_run_dir",
+    "package_versions",
+    "read_run_info",
+    "terminate_as_interrupt",
+]
+
+#: Log formats a Recorder writes (file suffixes), the first is the default.
+FORMATS = (".log", ".asc", ".blf", ".csv", ".trc", ".mf4")
+#: Formats whose file is complete up to the last flush while being written.
+STREAMED = (".log", ".asc", ".blf", ".csv", ".trc")
+_TEXT = (".log", ".asc", ".csv", ".trc")
+RUN_JSON = "run.json"
+#: Distributions whose versions go into run.json.
+VERSIONED = ("numpy", "pandas", "python-can", "cantools", "rerun-sdk")
+
+_PREFIX = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$")
+_MAX_LINE = 256  # bytes of one logged frame, generous (CAN FD candump lines are ~170)
+
+
+def new_run_dir(root: str | Path = "recordings", prefix: str = "run") -> Path:
+    """Create and return a new, unique run directory ``<root>/<YYYYmmdd-HHMMSS>-<prefix>``.
+
+    A second run in the same second gets ``-2``, ``-3``, ... appended (created atomically, so
+    concurrent processes never share a directory).
+    """
+    if not _PREFIX.match(prefix):
+        raise HilError(
+            f"run prefix {prefix!r}: expected 1-64 letters, digits, '-', '_' or '.' "
+            "(starting with a letter or digit)"
+        )
+    base = Path(root)
+    try:
+        base.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise HilError(f"recordings root {base}: cannot create ({exc.strerror or exc})") from None
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    for n in range(1, 10_000):
+        path = base / (f"{stamp}-{prefix}" if n == 1 else f"{stamp}-{prefix}-{n}")
+        try:
+            path.mkdir()
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            raise HilError(f"run directory {path}: cannot create ({exc.strerror or exc})") from None
+        return path
+    raise HilError(f"recordings root {base}: no free run directory name for {stamp}-{prefix}")
+
+
+def _normalise_format(fmt: str) -> str:
+    suffix = fmt.lower() if fmt.startswith(".") else f".{fmt.lower()}"
+    if suffix not in FORMATS:
+        raise HilError(
+            f"recording format {fmt!r}: expected one of {', '.join(f[1:] for f in FORMATS)}"
+        )
+    return suffix
+
+
+class Recorder(can.Listener):
+    """A python-can Listener that writes every frame to ``<run_dir>/bus.<ext>``, flushing often.
+
+    Use as a Notifier listener or call it directly with each frame (sent frames too: a bus does
+    not echo its own frames). Thread-safe. Frames without a timestamp (0 or None) are stamped
+    with ``time.time()``. ``journal`` (default: only for ``.mf4``) also streams ``bus.log``.
+    """
+
+    def __init__(
+        self,
+        run_dir: str | Path,
+        fmt: str = "log",
+        *,
+        flush_every: int = 1000,
+        flush_interval_s: float = 0.5,
+        journal: bool | None = None,
+        fsync_on_stop: bool = True,
+    ) -> None:
+        if flush_every < 1:
+            raise HilError(f"Recorder flush_every must be >= 1, got {flush_every}")
+        if not flush_interval_s > 0:
+            raise HilError(f"Recorder flush_interval_s must be > 0, got {flush_interval_s}")
+        self.run_dir = Path(run_dir)
+        self.suffix = _normalise_format(fmt)
+        self.path = self.run_dir / f"bus{self.suffix}"
+        self.flush_every = int(flush_every)
+        self.flush_interval_s = float(flush_interval_s)
+        self.fsync_on_stop = fsync_on_stop
+        if journal is None:
+            journal = self.suffix not in STREAMED
+        if journal and self.suffix == ".log":
+            journal = False
+        self._lock = threading.Lock()
+        self._writers: list[tuple[Path, can.io.MessageWriter, Any]] = []
+        self._open(self.path, self.suffix)
+        self.journal_path: Path | None = None
+        if journal:
+            self.journal_path = self.run_dir / "bus.log"
+            self._open(self.journal_path, ".log")
+        #: frames received / frames handed to the OS by the last flush
+        self.frames = 0
+        self.flushed_frames = 0
+        self.error: BaseException | None = None
+        self._since_flush = 0
+        self._stopped = False
+        self._wake = threading.Event()
+        self._flusher = threading.Thread(
+            target=self._flush_loop, name=f"Recorder-flush:{self.path.name}", daemon=True
+        )
+        self._flusher.start()
+
+    def _open(self, path: Path, suffix: str) -> None:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            if suffix == ".mf4":
+                writer = can.io.MF4Writer(path)
+                fileobj = None
+            else:
+                # our own buffer, larger than one flush batch, so the OS only ever sees whole
+                # frames: a kill between flushes loses the batch, never a half line
+                size = max(1 << 20, 2 * self.flush_every * _MAX_LINE)
+                if suffix in _TEXT:
+                    fileobj = open(path, "w", buffering=size, encoding="utf-8", newline="\n")  # noqa: SIM115
+                else:
+                    fileobj = open(path, "wb", buffering=size)  # noqa: SIM115
+                writer = can.io.logger.MESSAGE_WRITERS[suffix](fileobj)
+        except OSError as exc:
+            raise HilError(f"recording {path}: cannot open ({exc.strerror or exc})") from None
+        self._writers.append((path, writer, fileobj))
+
+    # -- Listener -------------------------------------------------------------------------
+
+    def on_message_received(self, msg: can.Message) -> None:
+        """Write one frame (flushes every ``flush_every`` frames)."""
+        if not msg.timestamp:
+            msg = copy.copy(msg)
+            msg.timestamp = time.time()
+        with self._lock:
+            if self._stopped:
+                return
+            for _, writer, _ in self._writers:
+                writer.on_message_received(msg)
+            self.frames += 1
+            self._since_flush += 1
+            if self._since_flush >= self.flush_every:
+                self._flush_locked()
+
+    def on_error(self, exc: Exception) -> None:
+        """A bus error in the Notifier thread: keep what was recorded."""
+        log.warning("recording %s: bus error %s; flushing", self.path, exc)
+        self.error = exc
+        self.flush()
+
+    def flush(self) -> None:
+        """Hand every frame received so far to the OS (readable by others, survives a kill)."""
+        with self._lock:
+            if not self._stopped:
+                self._flush_locked()
+
+    def _flush_locked(self) -> None:
+        for _, writer, fileobj in self._writers:
+            if isinstance(writer, can.io.BLFWriter):
+                writer._flush()  # close the current container so it reaches the file
+            if fileobj is not None:
+                fileobj.flush()
+        self.flushed_frames = self.frames
+        self._since_flush = 0
+
+    def _flush_loop(self) -> None:
+        while not self._wake.wait(self.flush_interval_s):
+            try:
+                with self._lock:
+                    if self._stopped:
+                        return
+                    if self._since_flush:
+                        self._flush_locked()
+            except Exception as exc:  # disk full etc.: report once, keep the run going
+                self.error = exc
+                log.error("recording %s: flush failed: %s", self.path, exc)
+                return
+
+    def stop(self) -> None:
+        """Flush, finish the file(s) (BLF header, MF4 save) and close. Idempotent."""
+        with self._lock:
+            if self._stopped:
+                return
+            self._stopped = True
+            self._wake.set()
+            errors = []
+            for path, writer, _ in self._writers:
+                try:
+                    writer.stop()
+                    if self.fsync_on_stop:
+                        _fsync(path)
+                except Exception as exc:  # keep closing the others
+                    errors.append(f"{path}: {exc}")
+            self.flushed_frames = self.frames
+        if threading.current_thread() is not self._flusher:
+            self._flusher.join(timeout=5)
+        if errors:
+            raise HilError(f"recording: could not finish {'; '.join(errors)}")
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()
+
+    @property
+    def paths(self) -> list[Path]:
+        """Every file this recorder writes (the log, and the journal if any)."""
+        return [p for p, _, _ in self._writers]
+
+
+def _fsync(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+# --------------------------------------------------------------------------------------------
+# run.json
+
+
+class RunInterrupted(Exception):  # noqa: N818 - it is the run's state, not a programming error
+    """The run was stopped from outside: ``reason`` goes into run.json (e.g. "SIGTERM")."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+@contextlib.contextmanager
+def terminate_as_interrupt(*signals: int) -> Iterator[None]:
+    """While active (main thread), SIGTERM (and ``signals``) raise :class:`RunInterrupted`.
+
+    SIGINT keeps raising KeyboardInterrupt, which :class:`RunInfo` records as "SIGINT".
+    """
+    wanted = signals or (signal.SIGTERM,)
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        raise RunInterrupted(signal.Signals(signum).name)
+
+    previous = {s: signal.signal(s, handler) for s in wanted}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def package_versions() -> dict[str, str | None]:
+    """Versions of the packages a recording depends on (None: not installed), and Python's."""
+    out: dict[str, str | None] = {"python": platform.python_version()}
+    for name in VERSIONED:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def _sha256(path: Path) -> str:
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError as exc:
+        raise HilError(f"DBC file {path}: cannot read ({exc.strerror or exc})") from None
+
+
+def _now_iso() -> str:
+    return _dt.datetime.now(_dt.UTC).astimezone().isoformat(timespec="milliseconds")
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return _jsonable(dataclasses.asdict(value))
+    if hasattr(value, "item") and callable(value.item):  # numpy scalars
+        return value.item()
+    if isinstance(value, float) and value != value:
+        return None  # NaN is not JSON
+    if value is None or isinstance(value, str | int | float | bool):
+        return value
+    return str(value)
+
+
+@dataclasses.dataclass
+class RunInfo:
+    """What a run was and how it ended, kept as ``<run_dir>/run.json`` (atomic rewrites).
+
+    Use as a context manager: entering writes ``status: running``; leaving normally writes
+    ``completed`` (with :attr:`summary`), KeyboardInterrupt ``interrupted``/``SIGINT``,
+    :class:`RunInterrupted` its reason, any other exception ``exception: <type>: <message>``.
+    """
+
+    run_dir: Path
+    cycle: str | None = None
+    strategy: str | None = None
+    seed: int | None = None
+    powertrain: str | None = None
+    options: dict[str, Any] = dataclasses.field(default_factory=dict)
+    dbc_path: Path | None = None
+    bus_log: str | None = None
+    status: str = "new"
+    reason: str | None = None
+    summary: dict[str, Any] | None = None
+    started: str | None = None
+    ended: str | None = None
+    dbc_sha256: str | None = None
+    versions: dict[str, str | None] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.run_dir = Path(self.run_dir)
+        if self.dbc_path is None:
+            import dbc
+
+            self.dbc_path = dbc.default_dbc_path()
+        self.dbc_path = Path(self.dbc_path)
+
+    @property
+    def path(self) -> Path:
+        """``<run_dir>/run.json``."""
+        return self.run_dir / RUN_JSON
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON document."""
+        return _jsonable(
+            {
+                "status": self.status,
+                "reason": self.reason,
+                "cycle": self.cycle,
+                "strategy": self.strategy,
+                "seed": self.seed,
+                "powertrain": self.powertrain,
+                "options": self.options,
+                "bus_log": self.bus_log,
+                "dbc": str(self.dbc_path),
+                "dbc_sha256": self.dbc_sha256,
+                "versions": self.versions,
+                "started": self.started,
+                "ended": self.ended,
+                "summary": self.summary,
+            }
+        )
+
+    def write(self) -> None:
+        """Write run.json atomically (tmp file, fsync, rename)."""
+        text = json.dumps(self.to_dict(), indent=2, allow_nan=False) + "\n"
+        tmp = self.path.with_name(f".{RUN_JSON}.{os.getpid()}.tmp")
+        try:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            with open(tmp, "w", encoding="utf-8") as fh:
+                fh.write(text)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, self.path)
+        except OSError as exc:
+            raise HilError(f"run info {self.path}: cannot write ({exc.strerror or exc})") from None
+
+    def start(self) -> RunInfo:
+        """Record the start: versions, DBC hash, start time, ``status: running``."""
+        self.dbc_sha256 = _sha256(self.dbc_path)
+        self.versions = package_versions()
+        self.started = _now_iso()
+        self.status = "running"
+        self.reason = None
+        self.write()
+        return self
+
+    def complete(self, summary: Mapping[str, Any] | None = None) -> None:
+        """The run finished: ``status: completed`` with its summary."""
+        self._end("completed", None, summary)
+
+    def interrupt(self, reason: str, summary: Mapping[str, Any] | None = None) -> None:
+        """The run was stopped early: ``status: interrupted`` and why (SIGTERM, peer died, ...)."""
+        self._end("interrupted", reason, summary)
+
+    def _end(self, status: str, reason: str | None, summary: Mapping[str, Any] | None) -> None:
+        if summary is not None:
+            self.summary = dict(summary)
+        self.status = status
+        self.reason = reason
+        self.ended = _now_iso()
+        self.write()
+
+    def __enter__(self) -> RunInfo:
+        return self.start()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc is None:
+            if self.status == "running":
+                self.complete()
+        elif isinstance(exc, KeyboardInterrupt):
+            self.interrupt("SIGINT")
+        elif isinstance(exc, RunInterrupted):
+            self.interrupt(exc.reason)
+        else:
+            text = str(exc).strip().splitlines()
+            self.interrupt(f"exception: {type(exc).__name__}" + (f": {text[0]}" if text else ""))
+
+
+def read_run_info(run_dir: str | Path) -> dict[str, Any]:
+    """The run.json of a run directory as a dict."""
+    path = Path(run_dir) / RUN_JSON
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise HilError(f"run info {path}: cannot read ({exc.strerror or exc})") from None
+    except json.JSONDecodeError as exc:
+        raise HilError(f"run info {path}: line {exc.lineno}: not JSON ({exc.msg})") from None

@@ -1,0 +1,280 @@
+"""hil.recording: logs that survive SIGKILL, run.json states, run directories; hil replay."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from hil.errors import HilError
+from hil.logdecode import read_frames
+from hil.recording import (
+    FORMATS,
+    Recorder,
+    RunInfo,
+    RunInterrupted,
+    new_run_dir,
+    read_run_info,
+    terminate_as_interrupt,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _frame(i: int, t0: float = 1_700_000_000.0) -> can.Message:
+    return can.Message(
+        timestamp=t0 + i * 0.001,
+        arbitration_id=0x100 + i % 4,
+        is_extended_id=False,
+        data=i.to_bytes(8, "little"),
+        channel="vcan0",
+    )
+
+
+def _child(code: str) -> subprocess.Popen[str]:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.Popen(
+        [sys.executable, "-c", textwrap.dedent(code)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        cwd=ROOT,
+    )
+
+
+def _wait_line(proc: subprocess.Popen[str], timeout: float = 60.0) -> str:
+    """First stdout line of the child (its 'ready' report)."""
+    out: list[str] = []
+    reader = threading.Thread(target=lambda: out.append(proc.stdout.readline()), daemon=True)
+    reader.start()
+    reader.join(timeout)
+    if not out or not out[0]:
+        proc.kill()
+        raise AssertionError(f"child did not report: {proc.stderr.read()}")
+    return out[0].strip()
+
+
+CHILD_KILL = """
+    import time, can
+    from hil.recording import Recorder
+    run_dir, fmt, n, every, interval = {args}
+    rec = Recorder(run_dir, fmt, flush_every=int(every), flush_interval_s=float(interval))
+    for i in range(int(n)):
+        rec(can.Message(timestamp=1700000000 + i * 0.001, arbitration_id=0x100 + i % 4,
+                        is_extended_id=False, data=i.to_bytes(8, "little"), channel="vcan0"))
+    if float(interval) < 5:
+        time.sleep(3 * float(interval))  # let the timer flush
+    print("ready", rec.frames, rec.flushed_frames, flush=True)
+    time.sleep(120)
+"""
+
+
+def _kill_child(tmp_path: Path, fmt: str, n: int, every: int, interval: float) -> tuple[Path, int]:
+    args = repr((str(tmp_path), fmt, str(n), str(every), str(interval)))
+    proc = _child(CHILD_KILL.replace("{args}", args))
+    try:
+        words = _wait_line(proc).split()
+        assert words[0] == "ready" and int(words[1]) == n
+        flushed = int(words[2])
+        proc.send_signal(signal.SIGKILL)
+        assert proc.wait(30) == -signal.SIGKILL
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return tmp_path / f"bus.{fmt}", flushed
+
+
+@pytest.mark.parametrize("fmt", ["log", "asc", "csv", "trc", "blf"])
+def test_sigkill_leaves_a_log_readable_up_to_the_last_flush(tmp_path: Path, fmt: str) -> None:
+    path, flushed = _kill_child(tmp_path, fmt, n=1234, every=100, interval=600.0)
+    assert flushed == 1200
+    msgs = list(can.LogReader(path))
+    assert len(msgs) == 1200
+    assert [int.from_bytes(m.data, "little") for m in msgs] == list(range(1200))
+    assert [m.arbitration_id for m in msgs[:4]] == [0x100, 0x101, 0x102, 0x103]
+    frames = read_frames(path)
+    assert len(frames) == 1200 and not frames.problems.any()
+
+
+def test_sigkill_after_quiet_period_keeps_every_frame(tmp_path: Path) -> None:
+    # few frames, no count-based flush: the 0.2 s timer flushed them before the kill
+    path, flushed = _kill_child(tmp_path, "log", n=37, every=10**6, interval=0.2)
+    assert flushed == 37
+    assert len(list(can.LogReader(path))) == 37
+
+
+def test_mf4_recording_streams_a_candump_journal(tmp_path: Path) -> None:
+    path, flushed = _kill_child(tmp_path, "mf4", n=250, every=50, interval=600.0)
+    assert flushed == 250
+    journal = tmp_path / "bus.log"
+    assert len(read_frames(journal)) == 250
+    # a cleanly stopped mf4 recording is complete in the mf4 file itself
+    run = tmp_path / "clean"
+    with Recorder(run, "mf4") as rec:
+        for i in range(40):
+            rec(_frame(i))
+    assert rec.journal_path == run / "bus.log"
+    assert len(read_frames(run / "bus.mf4")) == 40
+    assert len(read_frames(run / "bus.log")) == 40
+
+
+CHILD_TERM = """
+    import os, sys, time, can
+    from hil.recording import Recorder, RunInfo, terminate_as_interrupt
+    run_dir = {run_dir!r}
+    with terminate_as_interrupt(), RunInfo(run_dir, cycle="nedc", strategy="even", seed=7,
+                                           powertrain="dual", options={{"step_s": 0.1}},
+                                           bus_log="bus.log") as info:
+        with Recorder(run_dir, flush_every=10**6, flush_interval_s=600) as rec:
+            i = 0
+            while True:
+                rec(can.Message(timestamp=1700000000 + i * 0.001, arbitration_id=0x100,
+                                is_extended_id=False, data=i.to_bytes(8, "little")))
+                i += 1
+                if i == 500:
+                    print("ready", flush=True)
+                if {send_self}:
+                    os.kill(os.getpid(), {signum})
+                time.sleep(0.0005 if i > 500 else 0)
+"""
+
+
+@pytest.mark.parametrize("signum,reason", [(signal.SIGTERM, "SIGTERM"), (signal.SIGINT, "SIGINT")])
+def test_signal_marks_run_interrupted_and_flushes_everything(
+    tmp_path: Path, signum: int, reason: str
+) -> None:
+    proc = _child(CHILD_TERM.format(run_dir=str(tmp_path), send_self=False, signum=0))
+    try:
+        assert _wait_line(proc) == "ready"
+        assert read_run_info(tmp_path)["status"] == "running"
+        proc.send_signal(signum)
+        proc.wait(30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    info = read_run_info(tmp_path)
+    assert info["status"] == "interrupted" and info["reason"] == reason
+    assert (info["cycle"], info["strategy"], info["seed"], info["powertrain"]) == (
+        "nedc",
+        "even",
+        7,
+        "dual",
+    )
+    assert info["options"] == {"step_s": 0.1}
+    assert info["ended"] >= info["started"]
+    # nothing was flushed by count or timer: stop() on the way out wrote every frame
+    msgs = list(can.LogReader(tmp_path / "bus.log"))
+    assert len(msgs) >= 500
+    assert [int.from_bytes(m.data, "little") for m in msgs] == list(range(len(msgs)))
+
+
+def test_run_info_completed_and_exception(tmp_path: Path) -> None:
+    run = new_run_dir(tmp_path, "ok")
+    with RunInfo(run, cycle="wltc", strategy="anlpso", seed=3, options={"x": [1, 2]}) as info:
+        doc = json.loads((run / "run.json").read_text())
+        assert doc["status"] == "running" and doc["summary"] is None
+        info.summary = {"energy_kwh": 1.25, "nan": float("nan")}
+    doc = read_run_info(run)
+    assert doc["status"] == "completed" and doc["reason"] is None
+    assert doc["summary"] == {"energy_kwh": 1.25, "nan": None}
+    assert len(doc["dbc_sha256"]) == 64
+    assert set(doc["versions"]) == {
+        "python",
+        "numpy",
+        "pandas",
+        "python-can",
+        "cantools",
+        "rerun-sdk",
+    }
+    assert doc["versions"]["python-can"] == can.__version__
+    assert sorted(p.name for p in run.iterdir()) == ["run.json"]  # no tmp file left behind
+
+    run2 = new_run_dir(tmp_path, "bad")
+    with pytest.raises(ValueError), RunInfo(run2):
+        raise ValueError("boom\nsecond line")
+    doc = read_run_info(run2)
+    assert (doc["status"], doc["reason"]) == ("interrupted", "exception: ValueError: boom")
+
+    run3 = new_run_dir(tmp_path, "peer")
+    with pytest.raises(RunInterrupted), RunInfo(run3) as info:
+        raise RunInterrupted("peer died")
+    assert read_run_info(run3)["reason"] == "peer died"
+
+    info = RunInfo(new_run_dir(tmp_path, "explicit")).start()
+    info.interrupt("peer died", {"steps": 12})
+    doc = read_run_info(info.run_dir)
+    assert (doc["status"], doc["reason"], doc["summary"]) == (
+        "interrupted",
+        "peer died",
+        {"steps": 12},
+    )
+
+
+def test_terminate_as_interrupt_restores_the_handler() -> None:
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(RunInterrupted) as err, terminate_as_interrupt():
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(1)
+    assert err.value.reason == "SIGTERM"
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_new_run_dir_is_unique_and_named(tmp_path: Path) -> None:
+    dirs = [new_run_dir(tmp_path / "rec", "hil-nedc") for _ in range(5)]
+    assert len(set(dirs)) == 5 and all(d.is_dir() for d in dirs)
+    stamp = dirs[0].name[:15]
+    assert dirs[0].name == f"{stamp}-hil-nedc"
+    assert time.strptime(stamp, "%Y%m%d-%H%M%S")
+    with pytest.raises(HilError, match="run prefix 'a/b'"):
+        new_run_dir(tmp_path, "a/b")
+
+
+def test_recorder_counts_flushes_and_stamps_and_rejects_bad_options(tmp_path: Path) -> None:
+    with Recorder(tmp_path, flush_every=10, flush_interval_s=600) as rec:
+        for i in range(25):
+            rec(_frame(i))
+        assert (rec.frames, rec.flushed_frames) == (25, 20)
+        rec(can.Message(arbitration_id=0x7FF, is_extended_id=False, data=b"\1"))  # no timestamp
+    assert rec.flushed_frames == 26
+    msgs = list(can.LogReader(tmp_path / "bus.log"))
+    assert len(msgs) == 26 and abs(msgs[-1].timestamp - time.time()) < 60
+    rec.stop()  # idempotent
+    rec(_frame(99))  # ignored after stop
+    assert rec.frames == 26
+    with pytest.raises(HilError, match="recording format 'xyz'"):
+        Recorder(tmp_path, "xyz")
+    with pytest.raises(HilError, match="flush_every"):
+        Recorder(tmp_path, flush_every=0)
+    assert FORMATS[0] == ".log"
+
+
+def test_recorder_as_notifier_listener_on_virtual_bus(tmp_path: Path) -> None:
+    with (
+        can.Bus(interface="virtual", channel="rec-test") as rx,
+        can.Bus(interface="virtual", channel="rec-test") as tx,
+    ):
+        with Recorder(tmp_path, "asc") as rec:
+            notifier = can.Notifier(rx, [rec])
+            for i in range(50):
+                tx.send(_frame(i))
+            deadline = time.monotonic() + 10
+            while rec.frames < 50 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            notifier.stop()
+    frames = read_frames(tmp_path / "bus.asc")
+    assert len(frames) == 50
+    assert [int.from_bytes(frames.data[i].tobytes(), "little") for i in range(50)] == list(
+        range(50)
+    )
