@@ -65,13 +65,14 @@ class StrategyParams:
 def feasible_range(
     td_nm: float, t1_max_nm: float, t2_max_nm: float, alpha_max: float = 0.5
 ) -> tuple[float, float]:
-    """Alpha range where 0 <= T_EMi <= T_dismax_i (eq. 14), within [0, alpha_max]."""
+    """Alpha range where 0 <= T_EMi <= T_dismax_i (eq. 14), within [0, alpha_max] where the
+    demand allows it (when EM1 alone cannot give its share, the range extends up to 1)."""
     if td_nm <= 0.0:
         return 0.0, 0.0
     lo = max(0.0, 1.0 - t1_max_nm / td_nm)
-    hi = min(alpha_max, t2_max_nm / td_nm)
-    if hi < lo:  # demand beyond the envelope: the least infeasible point
-        hi = lo = min(max(lo, 0.0), 1.0)
+    hi = min(alpha_max if lo <= alpha_max else 1.0, t2_max_nm / td_nm)
+    if hi < lo:  # demand beyond both motors' envelope: the point nearest to feasibility
+        hi = lo = min(lo, 1.0)
     return lo, hi
 
 
