@@ -435,3 +435,86 @@ def test_tables_have_every_dbc_message_and_signal(tmp_path: Path) -> None:
         "brake_fallback": 1,
     }
     assert isinstance(dec.tables["VCU_Status"], pd.DataFrame) and dec.tables["VCU_Status"].empty
+
+
+# --------------------------------------------------------------------------------------------
+# hil decode
+
+
+def _lockstep_log(tmp_path: Path, steps: int = 20) -> Path:
+    msgs = []
+    for k in range(steps):
+        t = 1_700_000_000 + k * 0.1
+        msgs.append(
+            _e2e_frame(
+                "DYNO_Driver",
+                {"accel_pedal": 0.25, "brake_cmd": 0.0, "vehicle_speed_kmh": k * 1.5},
+                k,
+                t,
+            )
+        )
+        msgs.append(
+            _e2e_frame("DYNO_Sync", {"step_counter": k, "speed_desired_kmh": k * 1.0}, k, t + 1e-3)
+        )
+    return _write(tmp_path / "run.log", msgs)
+
+
+def test_cli_decode_summary_and_tables(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from hil.cli import main
+
+    log = _lockstep_log(tmp_path)
+    out = tmp_path / "t.parquet"
+    assert main(["decode", str(log), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "frames: 40, duration 1.901 s" in text
+    assert "messages: 2 of 14 in the DBC: DYNO_Sync 20, DYNO_Driver 20" in text
+    assert "E2E: 0 CRC errors, 0 counter errors" in text
+    assert "problems: none" in text
+    table = pd.read_parquet(out)
+    assert len(table) == 40 and table.index.name == "t_s"
+    assert table["step_counter"].dropna().tolist() == list(range(20))
+    csv = tmp_path / "g.csv"
+    assert main(["decode", str(log), "--out", str(csv), "--resample", "0.5"]) == 0
+    grid = pd.read_csv(csv, index_col="t_s")
+    assert len(grid) == 4  # 0, 0.5, 1.0, 1.5 s after the first frame
+    assert grid["vehicle_speed_kmh"].tolist() == pytest.approx([0.0, 7.5, 15.0, 22.5])
+    assert grid["step_counter"].tolist()[1:] == [4, 9, 14]
+
+
+def test_cli_decode_reports_problems_and_e2e_errors(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    from hil.cli import main
+
+    log = _lockstep_log(tmp_path, steps=5)
+    lines = log.read_bytes().splitlines(keepends=True)
+    lines.insert(3, b"garbage\n")
+    bad = bytearray(lines[5])
+    bad[-5] = ord("0") if bad[-5] != ord("0") else ord("1")  # a payload nibble: CRC error
+    lines[5] = bytes(bad)
+    log.write_bytes(b"".join(lines))
+    assert main(["decode", str(log)]) == 0
+    text = capsys.readouterr().out
+    assert "E2E: 1 CRC errors, 0 counter errors (" in text
+    assert "problems: 1 unparseable line(s), first at line 4" in text
+
+
+@pytest.mark.parametrize(
+    "argv,message",
+    [
+        (["decode", "nope.log"], "log nope.log: cannot read"),
+        (["decode", "x.txt"], "unknown log format '.txt'"),
+        (["decode", "{log}", "--out", "t.xlsx"], "--out t.xlsx: expected a .parquet or .csv"),
+        (["decode", "{log}", "--resample", "-1"], "--resample -1.0: expected a positive"),
+        (["decode", "{log}", "--dbc", "missing.dbc"], "DBC file missing.dbc not found"),
+    ],
+)
+def test_cli_decode_user_errors_exit_2_with_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture, argv: list[str], message: str
+) -> None:
+    from hil.cli import main
+
+    log = _lockstep_log(tmp_path, steps=2)
+    assert main([a.replace("{log}", str(log)) for a in argv]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: ") and message in err

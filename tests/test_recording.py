@@ -278,3 +278,83 @@ def test_recorder_as_notifier_listener_on_virtual_bus(tmp_path: Path) -> None:
     assert [int.from_bytes(frames.data[i].tobytes(), "little") for i in range(50)] == list(
         range(50)
     )
+
+
+# --------------------------------------------------------------------------------------------
+# hil replay (bus playback)
+
+
+def _log_with_gaps(tmp_path: Path, n: int = 21, gap_s: float = 0.01) -> Path:
+    with Recorder(tmp_path) as rec:
+        for i in range(n):
+            rec(_frame(i, t0=1_700_000_000.0 + i * (gap_s - 0.001)))
+    return rec.path
+
+
+@pytest.mark.parametrize("speed", [1.0, 2.0, 0.0])
+def test_play_keeps_the_recorded_timing(tmp_path: Path, speed: float) -> None:
+    from hil.commands.replay import play
+
+    log = _log_with_gaps(tmp_path)  # frames 10 ms apart, 0.2 s span
+    frames = read_frames(log)
+    with (
+        can.Bus(interface="virtual", channel=f"play-{speed}") as rx,
+        can.Bus(interface="virtual", channel=f"play-{speed}") as tx,
+    ):
+        stats = play(frames, tx, speed=speed)
+        got = [rx.recv(timeout=1) for _ in range(21)]
+    assert stats.frames == 21
+    assert stats.log_span_s == pytest.approx(0.2, abs=1e-6)
+    assert [int.from_bytes(m.data, "little") for m in got] == list(range(21))
+    assert [m.arbitration_id for m in got[:4]] == [0x100, 0x101, 0x102, 0x103]
+    span = got[-1].timestamp - got[0].timestamp
+    if speed:
+        assert 0.2 / speed - 0.002 <= span <= 0.2 / speed + 0.15
+        assert stats.wall_s >= 0.2 / speed - 0.002
+    else:
+        assert span < 0.1
+
+
+def test_play_with_a_fake_clock_sleeps_to_absolute_deadlines(tmp_path: Path) -> None:
+    from hil.commands.replay import play
+
+    frames = read_frames(_log_with_gaps(tmp_path, n=4, gap_s=0.5))
+    now = [100.0]
+    sleeps: list[float] = []
+
+    class Bus:
+        sent: list[float] = []
+
+        def send(self, msg: can.Message) -> None:
+            self.sent.append(now[0])
+
+    def sleep(s: float) -> None:
+        sleeps.append(round(s, 9))
+        now[0] += s
+
+    bus = Bus()
+    stats = play(frames, bus, speed=0.5, clock=lambda: now[0], sleep=sleep)  # type: ignore[arg-type]
+    assert bus.sent == pytest.approx([100.0, 101.0, 102.0, 103.0])
+    assert sleeps == pytest.approx([1.0, 1.0, 1.0])
+    assert stats.max_late_s == 0.0
+
+
+def test_cli_replay_onto_virtual_bus_and_errors(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    from hil.cli import main
+
+    log = _log_with_gaps(tmp_path, n=5)
+    with can.Bus(interface="virtual", channel="cli-replay") as rx:
+        assert main(["replay", str(log), "--bus", "virtual:cli-replay", "--speed", "0"]) == 0
+        got = [rx.recv(timeout=1) for _ in range(5)]
+    assert [int.from_bytes(m.data, "little") for m in got] == list(range(5))
+    assert "replayed 5 frames onto virtual:cli-replay" in capsys.readouterr().out
+    for argv, message in [
+        (["replay", str(log), "--bus", "virtual:x", "--speed", "-1"], "--speed -1.0"),
+        (["replay", str(log), "--bus", "nonsense"], "bus spec 'nonsense'"),
+        (["replay", str(tmp_path / "none.log"), "--bus", "virtual:x"], "none.log: cannot read"),
+    ]:
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and message in err

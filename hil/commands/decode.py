@@ -1,0 +1,92 @@
+"""``hil decode LOG [--dbc FILE] [--out T.parquet|T.csv] [--resample S]``: a CAN log as a table."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from hil.codec import load_dbc
+from hil.errors import HilError
+from hil.logdecode import CANDUMP_SUFFIX, READER_SUFFIXES, DecodedLog, decode_frames, read_frames
+
+OUT_SUFFIXES = (".parquet", ".csv")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``decode`` subcommand."""
+    formats = ", ".join((CANDUMP_SUFFIX, *READER_SUFFIXES))
+    parser = subparsers.add_parser(
+        "decode",
+        help="decode a CAN log with the DBC: summary, E2E check, table (Parquet/CSV)",
+        description=f"Decode every frame of a CAN log ({formats}) with the DBC, check the E2E "
+        "CRC and alive counters, print a summary and optionally write one table with a column "
+        "per signal (one row per frame, or on a time grid with --resample).",
+    )
+    parser.add_argument("log", metavar="LOG", help="CAN log file")
+    parser.add_argument("--dbc", metavar="FILE", help="DBC file (default: the project's)")
+    parser.add_argument("--out", metavar="FILE", help="write the table (.parquet or .csv)")
+    parser.add_argument(
+        "--resample",
+        metavar="S",
+        type=float,
+        help="put every signal on one time grid of S seconds (last-value hold)",
+    )
+    parser.add_argument("--no-e2e", action="store_true", help="skip the CRC/counter check")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Carry out ``hil decode``; returns the exit code (user errors raise HilError)."""
+    out = Path(args.out) if args.out else None
+    if out is not None and out.suffix.lower() not in OUT_SUFFIXES:
+        raise HilError(f"--out {out}: expected a .parquet or .csv file name")
+    if args.resample is not None and not args.resample > 0:
+        raise HilError(f"--resample {args.resample}: expected a positive interval in seconds")
+    db = load_dbc(args.dbc)
+    frames = read_frames(args.log)
+    decoded = decode_frames(frames, db, check_e2e=not args.no_e2e)
+    for line in summary_lines(args.log, decoded):
+        print(line)
+    if out is not None:
+        table = decoded.to_wide(args.resample)
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            if out.suffix.lower() == ".parquet":
+                table.to_parquet(out)
+            else:
+                table.to_csv(out)
+        except OSError as exc:
+            raise HilError(f"--out {out}: cannot write ({exc.strerror or exc})") from None
+        print(f"table: {out} ({len(table)} rows x {table.shape[1]} signals)")
+    return 0
+
+
+def summary_lines(log: str | Path, decoded: DecodedLog) -> list[str]:
+    """The short human summary ``hil decode`` prints."""
+    counts = {name: len(t) for name, t in decoded.tables.items() if len(t)}
+    lines = [
+        f"log: {log}",
+        f"frames: {decoded.frames}, duration {decoded.duration_s:.3f} s",
+        f"messages: {len(counts)} of {len(decoded.tables)} in the DBC"
+        + (": " + ", ".join(f"{k} {v}" for k, v in counts.items()) if counts else ""),
+    ]
+    if decoded.e2e:
+        bad = {k: v for k, v in decoded.e2e.items() if v["crc_errors"] or v["counter_errors"]}
+        lines.append(
+            f"E2E: {decoded.crc_errors} CRC errors, {decoded.counter_errors} counter errors"
+            + (
+                " ("
+                + "; ".join(
+                    f"{k}: {v['crc_errors']} crc, {v['counter_errors']} counter"
+                    for k, v in bad.items()
+                )
+                + ")"
+                if bad
+                else ""
+            )
+        )
+    else:
+        lines.append("E2E: not checked")
+    problems = decoded.problems.describe()
+    lines.append("problems: " + ("; ".join(problems) if problems else "none"))
+    return lines
