@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.util
 import logging
 import sys
 
@@ -13,8 +14,8 @@ from hil.errors import HilError
 COMMANDS = ("sim", "paper", "run", "plant", "vcu", "vcan", "decode", "replay", "validate")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every available subcommand registered."""
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser with every available subcommand (or just ``only``) registered."""
     parser = argparse.ArgumentParser(
         prog="hil",
         description="Dual-motor EV torque-split harness: offline simulation, HIL over CAN, "
@@ -22,7 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMANDS:
+    for name in COMMANDS if only is None else (only,):
         try:
             module = importlib.import_module(f"hil.commands.{name}")
         except ModuleNotFoundError as exc:
@@ -35,7 +36,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``hil`` console script; returns the process exit code."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not any(a.lower().endswith(".mf4") or a.lower() == "mf4" for a in argv):
+        # python-can imports asammdf (seconds) for .mf4 support at `import can`; skip it unless
+        # this command line names an .mf4 file or format.
+        sys.modules.setdefault("asammdf", None)  # type: ignore[arg-type]
+    first = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(first if first in COMMANDS else None)
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=logging.WARNING - 10 * min(args.verbose, 2),
@@ -44,7 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         if args.command is None:
             # The embedded default: `hil` alone runs the main job.
-            args = parser.parse_args(["run"] if "run" in sub_names(parser) else ["sim"])
+            default = "run" if importlib.util.find_spec("hil.commands.run") else "sim"
+            args = build_parser(default).parse_args([default])
         else:
             parser.print_help()
             return 2
@@ -56,14 +64,6 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-
-
-def sub_names(parser: argparse.ArgumentParser) -> list[str]:
-    """Names of the registered subcommands."""
-    for action in parser._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            return list(action.choices)
-    return []
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 from hil.config import RunConfig, load_config
 from hil.offline import SimResult, simulate, single_config, with_strategy
@@ -11,13 +11,13 @@ CYCLES = ("nedc", "wltc")
 DUAL_STRATEGIES = ("even", "rule", "pso", "anlpso", "optimal", "table")
 
 
-@lru_cache(maxsize=None)
+@cache
 def base_config(cycle: str = "nedc", regen: bool = True) -> RunConfig:
     """The default vehicle on one cycle."""
     return load_config(overrides={"cycle.name": cycle, "vcu.regen": regen})
 
 
-@lru_cache(maxsize=None)
+@cache
 def run(cycle: str, strategy: str, seed: int = 0, regen: bool = True) -> SimResult:
     """One cached offline run; ``strategy='single'`` is the single-motor powertrain."""
     cfg = base_config(cycle, regen)

@@ -86,7 +86,10 @@ def test_anlpso_beats_pso_over_seeds(cycle: str) -> None:
 
 @pytest.mark.parametrize("cycle", CYCLES)
 def test_table5_ordering(cycle: str) -> None:
-    c = {s: run(cycle, s).summary["consumption_kwh_per_100km"] for s in ("single", "even", "rule", "anlpso", "optimal")}
+    c = {
+        s: run(cycle, s).summary["consumption_kwh_per_100km"]
+        for s in ("single", "even", "rule", "anlpso", "optimal")
+    }
     assert c["single"] > c["even"] > c["anlpso"]
     assert c["rule"] > c["anlpso"] >= c["optimal"] - 1e-9
     # Within ~7 % of the paper's kWh/100 km (not tuned; REPORT.md explains the distance).
@@ -108,7 +111,9 @@ def test_seeded_runs_repeat_exactly() -> None:
     a = make_strategy(cfg.strategy, emap, env)
     b = make_strategy(cfg.strategy, emap, env)
     xs = [(80.0, 3000.0), (30.0, 5400.0), (150.0, 1500.0)] * 5
-    assert [a.alpha(t, n, n, 117, 117) for t, n in xs] == [b.alpha(t, n, n, 117, 117) for t, n in xs]
+    assert [a.alpha(t, n, n, 117, 117) for t, n in xs] == [
+        b.alpha(t, n, n, 117, 117) for t, n in xs
+    ]
 
 
 STRATS = {name: make_strategy(base_config("nedc").strategy.__class__(name=name),
@@ -154,5 +159,7 @@ def test_figure17_case_converges() -> None:
     a, f, hist_g, hist_f = s.run(85.0, 5400.0, 5400.0, lo, hi, history=True)
     assert len(hist_f) == 20 and np.all(np.diff(hist_f) >= 0)
     assert hist_f[-1] == pytest.approx(f)
-    best = STRATS["optimal"].fitness(85.0, 5400, 5400, STRATS["optimal"].choose(85.0, 5400, 5400, lo, hi))
+    best = STRATS["optimal"].fitness(
+        85.0, 5400, 5400, STRATS["optimal"].choose(85.0, 5400, 5400, lo, hi)
+    )
     assert f >= best * (1 - 1e-4)

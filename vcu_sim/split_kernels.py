@@ -9,7 +9,33 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from plant.motor_map import bilinear
+from plant.motor_map import _segment, bilinear
+
+
+@numba.njit(cache=True)
+def speed_row(sa, tab, n):  # pragma: no cover - compiled
+    """The map's efficiencies over its torque axis at speed n (bilinear = rows, then torque)."""
+    i, f = _segment(sa, n)
+    return tab[i] + f * (tab[i + 1] - tab[i])
+
+
+@numba.njit(cache=True)
+def fitness_rows(ta, row1, row2, n1, n2, td, alpha):  # pragma: no cover - compiled
+    """``fitness`` with the two motors' speed rows precomputed (same result, half the work)."""
+    t2 = alpha * td
+    t1 = td - t2
+    w1 = max(n1, 1.0)
+    w2 = max(n2, 1.0)
+    p = 0.0
+    if t2 > 0.0:
+        j, f = _segment(ta, t2)
+        p += t2 * w2 / (row2[j] + f * (row2[j + 1] - row2[j]))
+    if t1 > 0.0:
+        j, f = _segment(ta, t1)
+        p += t1 * w1 / (row1[j] + f * (row1[j + 1] - row1[j]))
+    if p <= 0.0:
+        return 0.0
+    return (t1 * w1 + t2 * w2) / p
 
 
 @numba.njit(cache=True)
@@ -46,13 +72,15 @@ def fitness(sa, ta, tab, n1, n2, td, alpha):  # pragma: no cover - compiled
 def exhaustive(sa, ta, tab, n1, n2, td, lo, hi, step):  # pragma: no cover - compiled
     """Best alpha on a grid of ``step`` over [lo, hi] (both ends included)."""
     m = int(np.ceil((hi - lo) / step - 1e-9))
+    row1 = speed_row(sa, tab, n1)
+    row2 = row1 if n2 == n1 else speed_row(sa, tab, n2)
     best_a = lo
-    best_f = fitness(sa, ta, tab, n1, n2, td, lo)
+    best_f = fitness_rows(ta, row1, row2, n1, n2, td, lo)
     for i in range(1, m + 1):
         a = lo + i * step
         if a > hi:
             a = hi
-        f = fitness(sa, ta, tab, n1, n2, td, a)
+        f = fitness_rows(ta, row1, row2, n1, n2, td, a)
         if f > best_f:
             best_f = f
             best_a = a
@@ -60,24 +88,24 @@ def exhaustive(sa, ta, tab, n1, n2, td, lo, hi, step):  # pragma: no cover - com
 
 
 @numba.njit(cache=True)
-def swarm(
-    sa, ta, tab, n1, n2, td, lo, hi,
-    adaptive, seed_bounds,
-    w_max, w_min, c1_min, c1_max, c_sum, v_min, v_max,
-    r_init, v_init, r1, r2,
-    hist_gbest, hist_fit,
-):  # fmt: skip  # pragma: no cover - compiled
+def swarm(sa, ta, tab, n1, n2, td, lo, hi, adaptive, seed_bounds, coef, size, maxgen, rand,
+          hist_gbest, hist_fit):  # fmt: skip  # pragma: no cover - compiled
     """Particle swarm over alpha in [lo, hi]; ``adaptive`` selects ANLPSO, else standard PSO.
 
     ANLPSO (eq. 16-21): stratified initial positions (eq. 17/20), inertia falling from w_max to
     w_min as sqrt of progress (eq. 18), learning factors adapted to each particle's fitness
     (eq. 19). Standard PSO: uniform random initial positions, constant inertia ``w_max`` and
     constant c1 = ``c1_min``, c2 = ``c_sum - c1_min``. Velocities are clamped to
-    [v_min, v_max] and positions to [lo, hi]. ``r_init``, ``v_init`` have sizepop entries in
-    [0, 1); ``r1``, ``r2`` are (maxgen, sizepop). Writes gBest and its fitness per iteration.
+    [v_min, v_max] and positions to [lo, hi]. ``coef`` is (w_max, w_min, c1_min, c1_max, c_sum,
+    v_min, v_max); ``rand`` holds 2 size + 2 maxgen size uniforms in [0, 1): initial positions,
+    initial velocities, then r1 and r2 per iteration. Writes gBest and its fitness per iteration.
     """
-    size = r_init.shape[0]
-    maxgen = r1.shape[0]
+    w_max, w_min, c1_min, c1_max, c_sum, v_min, v_max = (
+        coef[0], coef[1], coef[2], coef[3], coef[4], coef[5], coef[6])  # fmt: skip
+    r1_at = 2 * size
+    r2_at = 2 * size + maxgen * size
+    row1 = speed_row(sa, tab, n1)
+    row2 = row1 if n2 == n1 else speed_row(sa, tab, n2)
     span = hi - lo
     pos = np.empty(size)
     vel = np.empty(size)
@@ -86,11 +114,11 @@ def swarm(
     pbest_f = np.empty(size)
     for i in range(size):
         if adaptive:
-            pos[i] = lo + (i + r_init[i]) * span / size
+            pos[i] = lo + (i + rand[i]) * span / size
         else:
-            pos[i] = lo + r_init[i] * span
-        vel[i] = v_min + v_init[i] * (v_max - v_min)
-        fit[i] = fitness(sa, ta, tab, n1, n2, td, pos[i])
+            pos[i] = lo + rand[i] * span
+        vel[i] = v_min + rand[size + i] * (v_max - v_min)
+        fit[i] = fitness_rows(ta, row1, row2, n1, n2, td, pos[i])
         pbest[i] = pos[i]
         pbest_f[i] = fit[i]
     g = 0
@@ -102,7 +130,7 @@ def swarm(
     if seed_bounds:
         # The ends of the range are the single-motor and the limit split: candidates for gBest.
         for a in (lo, hi):
-            f = fitness(sa, ta, tab, n1, n2, td, a)
+            f = fitness_rows(ta, row1, row2, n1, n2, td, a)
             if f > gbest_f:
                 gbest_f = f
                 gbest = a
@@ -127,7 +155,9 @@ def swarm(
             else:
                 c1 = c1_min
             c2 = c_sum - c1
-            v = w * vel[i] + c1 * r1[t, i] * (pbest[i] - pos[i]) + c2 * r2[t, i] * (gbest - pos[i])
+            r1 = rand[r1_at + t * size + i]
+            r2 = rand[r2_at + t * size + i]
+            v = w * vel[i] + c1 * r1 * (pbest[i] - pos[i]) + c2 * r2 * (gbest - pos[i])
             if v > v_max:
                 v = v_max
             elif v < v_min:
@@ -139,7 +169,7 @@ def swarm(
             elif p < lo:
                 p = lo
             pos[i] = p
-            fit[i] = fitness(sa, ta, tab, n1, n2, td, p)
+            fit[i] = fitness_rows(ta, row1, row2, n1, n2, td, p)
             if fit[i] > pbest_f[i]:
                 pbest_f[i] = fit[i]
                 pbest[i] = p

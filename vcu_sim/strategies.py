@@ -148,24 +148,18 @@ class Swarm(SplitStrategy):
         if adaptive:
             s = params.anlpso
             self._size, self._gen = s.sizepop, s.maxgen
-            self._coef = (
-                s.inertia_max,
-                s.inertia_min,
-                s.c1_min,
-                s.c1_max,
-                s.c_sum,
-                s.v_min,
-                s.v_max,
-            )
+            coef = (s.inertia_max, s.inertia_min, s.c1_min, s.c1_max, s.c_sum, s.v_min, s.v_max)
             self._seed_bounds = s.seed_bounds
             self.alpha_max = s.alpha_max
             self._alpha_min = s.alpha_min
         else:
             s = params.pso
             self._size, self._gen = s.sizepop, s.maxgen
-            self._coef = (s.inertia, s.inertia, s.c1, s.c1, s.c1 + s.c2, s.v_min, s.v_max)
+            coef = (s.inertia, s.inertia, s.c1, s.c1, s.c1 + s.c2, s.v_min, s.v_max)
             self._seed_bounds = False
             self._alpha_min = 0.0
+        self._coef = np.array(coef, float)
+        self._n_rand = 2 * self._size + 2 * self._gen * self._size
         self._no_hist = np.empty(0)
 
     def alpha(self, td_nm, n1_rpm, n2_rpm, t1_max, t2_max):
@@ -178,15 +172,11 @@ class Swarm(SplitStrategy):
 
     def run(self, td, n1, n2, lo, hi, history: bool = False):
         """One optimisation; returns (alpha, fitness, gbest per iteration, fitness per iteration)."""
-        size, gen = self._size, self._gen
-        r = self.rng.random(2 * size + 2 * gen * size)
-        r_init, v_init = r[:size], r[size : 2 * size]
-        r1 = r[2 * size : 2 * size + gen * size].reshape(gen, size)
-        r2 = r[2 * size + gen * size :].reshape(gen, size)
+        gen = self._gen
         hg = np.empty(gen) if history else self._no_hist
         hf = np.empty(gen) if history else self._no_hist
-        a, f = k.swarm(*self._m, n1, n2, td, lo, hi, self.adaptive, self._seed_bounds, *self._coef,
-                       r_init, v_init, r1, r2, hg, hf)  # fmt: skip
+        a, f = k.swarm(*self._m, n1, n2, td, lo, hi, self.adaptive, self._seed_bounds, self._coef,
+                       self._size, gen, self.rng.random(self._n_rand), hg, hf)  # fmt: skip
         return float(a), float(f), hg, hf
 
 
