@@ -416,14 +416,15 @@ def _parse_lines(
             good &= ~np.isnan(t_s[lo:hi])
         cid = np.zeros(c, np.uint32)
         for col in range(p2r + 1, hr):
-            nib = _HEX[m[:, col]]
+            nib = _HEX.take(m[:, col])
             good &= nib != 0xFF
             cid <<= np.uint32(4)
             cid |= nib
         can_id[lo:hi] = cid
         if nbytes:
             pairs = np.zeros((c, 8), np.uint16)
-            pairs[:, :nbytes] = _HEX_PAIR[np.ascontiguousarray(m[:, hr + 1 : der]).view("<u2")]
+            hexpairs = np.ascontiguousarray(m[:, hr + 1 : der]).view("<u2").astype(np.intp)
+            pairs[:, :nbytes] = _HEX_PAIR.take(hexpairs)
             pw = pairs.view("<u8")
             good &= ((pw[:, 0] | pw[:, 1]) & _FLAG16) == 0
             data[lo:hi] = pairs  # low bytes
@@ -431,7 +432,7 @@ def _parse_lines(
         if first_chan is None:
             first_chan = cw[0].copy()
             code0 = _channel_code(channels, bytes(first_chan).decode("ascii", "replace"))
-        if (cw == first_chan).all():
+        if all((cw[:, k] == first_chan[k]).all() for k in range(first_chan.size)):
             chan[lo:hi] = code0
         else:
             good &= (cw != 32).all(axis=1)
@@ -810,11 +811,11 @@ class _PayloadCrc:
 
     def of(self, w: np.ndarray) -> np.ndarray:
         """CRC of each frame given its payload as a little-endian uint64."""
-        m16 = np.uint64(0xFFFF)
-        crc = self.pair12[(w >> np.uint64(8)) & m16]
-        crc ^= self.pair34[(w >> np.uint64(24)) & m16]
-        crc ^= self.pair56[(w >> np.uint64(40)) & m16]
-        crc ^= self.single7[w >> np.uint64(56)]
+        wi = w.view(np.int64)  # signed view: the shifted, masked values index without a cast
+        crc = self.pair12[(wi >> 8) & 0xFFFF]
+        crc ^= self.pair34[(wi >> 24) & 0xFFFF]
+        crc ^= self.pair56[(wi >> 40) & 0xFFFF]
+        crc ^= self.single7[(wi >> 56) & 0xFF]
         crc ^= np.uint8(self.const)
         return crc
 
@@ -904,11 +905,10 @@ def _plan(msg: Any) -> _MessagePlan:
 def _extract(w: np.ndarray, sp: _SignalPlan) -> np.ndarray:
     """Physical values of one Intel-order signal from payload words, as cantools computes them."""
     raw = (w >> np.uint64(sp.start)) & np.uint64((1 << sp.length) - 1)
+    val = raw.view(np.int64)  # < 2**63: same values
     if sp.signed:
         sign = np.int64(1 << (sp.length - 1))
-        val = (raw.astype(np.int64) ^ sign) - sign
-    else:
-        val = raw.astype(np.int64)
+        val = (val ^ sign) - sign
     scale, offset = sp.scale, sp.offset
     if _is_int(scale):
         prod = val * scale if scale != 1 else val
@@ -938,61 +938,66 @@ def decode_frames(frames: Frames, db: Any, *, check_e2e: bool = True) -> Decoded
     db = _load_db(db)
     problems = dataclasses.replace(frames.problems)
     n = len(frames)
-    words = frames.data.view("<u8").reshape(n) if n else np.zeros(0, np.uint64)
-    key = frames.can_id.astype(np.uint32)
-    if frames.extended.any():
-        key = key | (frames.extended.astype(np.uint32) << np.uint32(31))
     plans = [_plan(m) for m in db.messages]
-    by_key = {p.key: p for p in plans}
-
-    # which ids occur: a histogram when all ids are standard, else a sort
-    if n and int(key.max()) < 2048:
-        present = np.flatnonzero(np.bincount(key, minlength=2048))
+    n_msg = len(plans)
+    # message index of every frame (n_msg: not in the DBC)
+    if n and not frames.extended.any() and int(frames.can_id.max()) < 2048:
+        lut = np.full(2048, n_msg, np.uint16)
+        for i, p in enumerate(plans):
+            if p.key < 2048:
+                lut[p.key] = i
+        code = lut[frames.can_id]
     else:
-        present = np.unique(key)
-    unknown = [int(k) for k in present if int(k) not in by_key]
-    if unknown:
-        mask = np.isin(key, np.array(unknown, np.uint32))
-        problems.unknown_id_frames = int(mask.sum())
-        problems.first_unknown_id_line = int(frames.line[np.argmax(mask)])
-    present_set = {int(k) for k in present}
-    many = len(present_set) > 64
-    if many:
-        order = np.argsort(key, kind="stable")
-        sorted_keys = key[order]
+        key = frames.can_id.astype(np.uint32) | (frames.extended.astype(np.uint32) << np.uint32(31))
+        known = np.array(sorted(p.key for p in plans), np.uint32)
+        pos = np.minimum(np.searchsorted(known, key), max(known.size - 1, 0))
+        rank = {k: i for i, k in enumerate(p.key for p in plans)}
+        to_plan = np.array([rank[int(k)] for k in known] + [n_msg], np.uint16)
+        hit = known[pos] == key if known.size else np.zeros(n, bool)
+        code = np.where(hit, to_plan[pos], n_msg).astype(np.uint16)
+    # one stable (radix) sort groups the frames of each message, each group in file order
+    order = np.argsort(code, kind="stable")
+    bounds = np.concatenate([[0], np.cumsum(np.bincount(code, minlength=n_msg + 1))])
+    if bounds[n_msg + 1] > bounds[n_msg]:
+        problems.unknown_id_frames = int(bounds[n_msg + 1] - bounds[n_msg])
+        problems.first_unknown_id_line = int(frames.line[order[bounds[n_msg]]])
+    words = frames.data.view("<u8").reshape(n)[order] if n else np.zeros(0, np.uint64)
+    t_sorted = frames.t_s[order]
+    dlc_sorted = frames.dlc[order]
+    one_channel = not n or bool((frames.channel == frames.channel[0]).all())
 
     tables: dict[str, pd.DataFrame] = {}
     e2e: dict[str, dict[str, int]] = {}
     short_first: list[int] = []
-    for plan in plans:
-        if plan.key in present_set:
-            if many:
-                lo, hi = np.searchsorted(sorted_keys, [plan.key, plan.key + 1])
-                idx = np.sort(order[lo:hi])
-            else:
-                idx = np.flatnonzero(key == plan.key)
-        else:
-            idx = np.zeros(0, np.int64)
-        if idx.size:
-            short = frames.dlc[idx] < plan.length
-            if short.any():
-                problems.short_frames += int(short.sum())
-                short_first.append(int(frames.line[idx[np.argmax(short)]]))
-                idx = idx[~short]
-        w = words[idx]
+    for i, plan in enumerate(plans):
+        lo, hi = int(bounds[i]), int(bounds[i + 1])
+        idx: np.ndarray | None = None  # frame indices, only built when needed
+        w, t = words[lo:hi], t_sorted[lo:hi]
+        short = dlc_sorted[lo:hi] < plan.length
+        if short.any():
+            idx = order[lo:hi]
+            problems.short_frames += int(short.sum())
+            short_first.append(int(frames.line[idx[np.argmax(short)]]))
+            keep = ~short
+            idx, w, t = idx[keep], w[keep], t[keep]
         cols: dict[str, np.ndarray] = {sp.name: _extract(w, sp) for sp in plan.fast}
-        t = frames.t_s[idx]
         if plan.slow:
-            slow_cols, keep = _decode_slow(frames, idx, plan, problems)
-            if not keep.all():
-                idx, w, t = idx[keep], w[keep], t[keep]
-                cols = {k: v[keep] for k, v in cols.items()}
+            if idx is None:
+                idx = order[lo:hi]
+            slow_cols, ok = _decode_slow(frames, idx, plan, problems)
+            if not ok.all():
+                idx, w, t = idx[ok], w[ok], t[ok]
+                cols = {k: v[ok] for k, v in cols.items()}
             cols.update(slow_cols)
         tables[plan.name] = pd.DataFrame(
             {c: cols[c] for c in plan.columns}, index=pd.Index(t, name="t_s"), copy=False
         )
         if check_e2e and (plan.crc or plan.counter):
-            e2e[plan.name] = _check_e2e(plan, w, frames.channel[idx])
+            if one_channel:
+                chan = None
+            else:
+                chan = frames.channel[order[lo:hi] if idx is None else idx]
+            e2e[plan.name] = _check_e2e(plan, w, chan)
     if short_first:
         problems.first_short_line = min(short_first)
     return DecodedLog(
@@ -1004,15 +1009,15 @@ def decode_frames(frames: Frames, db: Any, *, check_e2e: bool = True) -> Decoded
     )
 
 
-def _check_e2e(plan: _MessagePlan, w: np.ndarray, chan: np.ndarray) -> dict[str, int]:
+def _check_e2e(plan: _MessagePlan, w: np.ndarray, chan: np.ndarray | None) -> dict[str, int]:
     out = {"frames": int(w.size), "crc_errors": 0, "counter_errors": 0}
     if plan.crc and w.size:
         crc = _payload_crc(plan.key & 0x7FFFFFFF).of(w)
         out["crc_errors"] = int(np.count_nonzero(crc != (w & np.uint64(0xFF)).astype(np.uint8)))
-    if plan.counter and w.size:
+    if plan.counter:
         ctr = ((w >> np.uint64(8)) & np.uint64(0xF)).astype(np.uint8)
         repeats = jumps = 0
-        if chan.size and (chan == chan[0]).all():
+        if chan is None:
             repeats, jumps = _counter_errors(ctr)
         else:
             for c in np.unique(chan):
