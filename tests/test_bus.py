@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import os
 import platform
 import shutil
@@ -21,8 +22,10 @@ from hil.bus import (
     vcan_down,
     vcan_up,
 )
+from hil.cli import build_parser
 from hil.cli import main as cli_main
 from hil.codec import Encoder, Receiver, load_dbc
+from hil.commands import vcan as vcan_command
 from hil.errors import HilError
 
 DB = load_dbc()
@@ -182,14 +185,27 @@ def test_vcan_refuses_non_vcan_interfaces() -> None:
         vcan_up("lo")
 
 
+def _vcan_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hil")
+    vcan_command.register(parser.add_subparsers(dest="command"))
+    return parser
+
+
 def test_cli_vcan(capsys: pytest.CaptureFixture[str]) -> None:
-    assert cli_main(["vcan", "up", "--name", "bad/name"]) == 2
-    assert capsys.readouterr().err.startswith("error: --name 'bad/name'")
+    parser = _vcan_parser()
+    args = parser.parse_args(["vcan", "up"])
+    assert (args.action, args.name) == ("up", "vcan0")
+    with pytest.raises(HilError, match="--name 'bad/name'"):
+        args.func(parser.parse_args(["vcan", "up", "--name", "bad/name"]))
     if platform.system() == "Linux" and shutil.which("ip"):
-        assert cli_main(["vcan", "down", "--name", "nosuchvcan5"]) == 0
+        assert args.func(parser.parse_args(["vcan", "down", "--name", "nosuchvcan5"])) == 0
         assert "nosuchvcan5 does not exist" in capsys.readouterr().out
     with pytest.raises(SystemExit):
-        cli_main(["vcan", "sideways"])
+        parser.parse_args(["vcan", "sideways"])
+    assert "invalid choice: 'sideways'" in capsys.readouterr().err
+    assert build_parser().parse_args(["vcan", "down"]).func is vcan_command.run
+    assert cli_main(["vcan", "up", "--name", "bad/name"]) == 2
+    assert capsys.readouterr().err.startswith("error: --name 'bad/name'")
 
 
 # ---- real SocketCAN (scripts/vcan-vm -- python -m pytest -m vcan) --------------------------
