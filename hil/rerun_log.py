@@ -15,7 +15,9 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import logging
+import os
 import socket
+import sys
 import urllib.parse
 import uuid
 from collections.abc import Iterable, Mapping, Sequence
@@ -205,6 +207,13 @@ def _reachable(url: str, timeout_s: float = 0.5) -> bool:
         return False
 
 
+def _has_display() -> bool:
+    """False on Linux/BSD without an X11 or Wayland display (a spawned viewer would die)."""
+    if sys.platform.startswith(("linux", "freebsd", "openbsd")):
+        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return True
+
+
 def new_recording_id() -> str:
     """A fresh recording id; pass the same one to every process that logs into one recording."""
     return str(uuid.uuid4())
@@ -237,20 +246,23 @@ def open_recording(
         sinks.append(rr.FileSink(path))
     urls: list[str] = []
     if options.spawn:
-        spawned = f"rerun+http://127.0.0.1:{spawn_port}/proxy"
-        if not _reachable(spawned):
-            try:
-                rec.spawn(port=spawn_port, connect=False)
-            except Exception as exc:  # the viewer binary missing, no display, ...
-                log.warning("rerun: could not spawn a viewer (%s); going on without it", exc)
-        if _reachable(spawned):
-            urls.append(spawned)
+        url = f"rerun+http://127.0.0.1:{spawn_port}/proxy"
+        problem = None
+        if not _reachable(url):  # else a viewer already listens there: use it
+            if not _has_display():
+                problem = "no display (DISPLAY and WAYLAND_DISPLAY unset), not spawning a viewer"
+            else:
+                try:
+                    rec.spawn(port=spawn_port, connect=False)
+                except Exception as exc:  # the viewer binary missing, ...
+                    problem = f"could not spawn a viewer ({exc})"
+                else:
+                    if not _reachable(url):
+                        problem = f"the spawned viewer is not listening on port {spawn_port}"
+        if problem is None:
+            urls.append(url)
         else:
-            log.warning(
-                "rerun: the spawned viewer is not listening on port %d (no display?); "
-                "going on without it",
-                spawn_port,
-            )
+            log.warning("rerun: %s; going on without it", problem)
     if options.connect is not None:
         url = normalize_url(options.connect)
         if _reachable(url):
@@ -350,19 +362,21 @@ def log_trace(rec: rr.RecordingStream, trace: pd.DataFrame, *, time_column: str 
             f"rerun trace: no {time_column!r} column; found {', '.join(map(str, trace.columns))}"
         )
     t = np.asarray(trace[time_column], dtype=np.float64)
+    t_ok = np.isfinite(t)
+    full_index = [rr.TimeColumn(TIMELINE, duration=t[t_ok])]  # shared by NaN-free columns
     sent = 0
     for column, entity in TRACE_ENTITIES.items():
         if column not in trace.columns:
             continue
         values = np.asarray(trace[column], dtype=np.float64)
-        keep = np.isfinite(values) & np.isfinite(t)
+        keep = np.isfinite(values) & t_ok
         if not keep.any():
             continue
-        rec.send_columns(
-            entity,
-            indexes=[rr.TimeColumn(TIMELINE, duration=t[keep])],
-            columns=rr.Scalars.columns(scalars=values[keep]),
-        )
+        if np.array_equal(keep, t_ok):
+            index = full_index
+        else:
+            index = [rr.TimeColumn(TIMELINE, duration=t[keep])]
+        rec.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=values[keep]))
         sent += 1
     return sent
 

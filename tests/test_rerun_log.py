@@ -282,3 +282,39 @@ def test_save_and_connect_at_once(tmp_path: Path):
     rl.close_recording(rec, timeout_s=5)
     proxy.disconnect()
     assert len(rl.read_rrd(path, ["vcu/alpha"])) == 40
+
+
+def test_spawn_without_display_is_one_warning(tmp_path: Path, caplog, monkeypatch):
+    monkeypatch.setattr(sys, "platform", "linux")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    path = tmp_path / "s.rrd"
+    t0 = time.perf_counter()
+    with caplog.at_level(logging.WARNING, logger="hil.rerun_log"):
+        rec = rl.open_recording(
+            "hil", "s-1", rl.RerunOptions(save=path, spawn=True), spawn_port=_free_port()
+        )
+        rl.log_trace(rec, synthetic_trace(10))
+        rl.close_recording(rec)
+    assert time.perf_counter() - t0 < 3.0
+    warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warnings) == 1 and "no display" in warnings[0]
+    assert len(rl.read_rrd(path, ["vcu/alpha"])) == 10
+
+
+def test_spawn_uses_a_viewer_already_listening(tmp_path: Path, monkeypatch):
+    port = _free_port()
+    proxy = rr.RecordingStream("viewer_stand_in")
+    proxy.set_sinks(rr.GrpcServerSink(bind_ip="127.0.0.1", port=port))
+    for _ in range(50):
+        try:
+            socket.create_connection(("127.0.0.1", port), 0.2).close()
+            break
+        except OSError:
+            time.sleep(0.05)
+    monkeypatch.delenv("DISPLAY", raising=False)  # no spawn attempted: the port answers
+    rec = rl.open_recording("hil", "s-2", rl.RerunOptions(spawn=True), spawn_port=port)
+    assert rec.is_enabled()
+    rl.log_trace(rec, synthetic_trace(10))
+    rl.close_recording(rec, timeout_s=5)
+    proxy.disconnect()
