@@ -23,14 +23,17 @@ import uuid
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
-import pyarrow as pa
-import rerun as rr
-import rerun.blueprint as rrb
 
 from hil.errors import HilError
+
+if TYPE_CHECKING:  # rerun is imported when first used: `hil --help` and option parsing stay fast
+    import pandas as pd
+    import pyarrow as pa
+    import rerun as rr
+    import rerun.blueprint as rrb
 
 log = logging.getLogger(__name__)
 
@@ -94,8 +97,6 @@ CHANNELS: tuple[Channel, ...] = (
 
 #: Trace column -> entity path, derived from :data:`CHANNELS`.
 TRACE_ENTITIES: dict[str, str] = {c.column: c.entity for c in CHANNELS}
-
-_SCALARS = rr.Scalars.descriptor_scalars()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -232,6 +233,8 @@ def open_recording(
 
     A viewer that cannot be reached (or spawned) is one warning; the run goes on with the other
     sinks. With no sink at all the returned stream is disabled (logging is a no-op)."""
+    import rerun as rr
+
     recording_id = recording_id or new_recording_id()
     rec = rr.RecordingStream(app_id, recording_id=recording_id)
     sinks: list[rr.FileSink | rr.GrpcSink] = []
@@ -298,6 +301,8 @@ def close_recording(rec: rr.RecordingStream, timeout_s: float = 10.0) -> None:
 
 
 def _view(name: str, entities: Iterable[str]) -> rrb.TimeSeriesView:
+    import rerun.blueprint as rrb
+
     return rrb.TimeSeriesView(name=name, origin="/", contents=[f"/{e}" for e in entities])
 
 
@@ -328,6 +333,8 @@ def default_blueprint() -> rrb.Blueprint:
     """Time-series views read at a glance (:data:`BLUEPRINT_VIEWS`): an overview grid (speed,
     alpha, torques, SOC, efficiencies, losses, mode, pedals) and a tab with electrics, brakes and
     VCU timing, on the ``sim_time`` timeline."""
+    import rerun.blueprint as rrb
+
     tabs: dict[str, list[rrb.TimeSeriesView]] = {}
     for tab, title, entities in BLUEPRINT_VIEWS:
         tabs.setdefault(tab, []).append(_view(title, entities))
@@ -341,6 +348,8 @@ def default_blueprint() -> rrb.Blueprint:
 
 def log_series_styles(rec: rr.RecordingStream) -> None:
     """Static names and colours of every series (so legends read 'EM1 (rear) [Nm]')."""
+    import rerun as rr
+
     for ch in CHANNELS:
         style = (
             rr.SeriesPoints(names=[ch.label], colors=[ch.color], marker_sizes=[2.0])
@@ -357,6 +366,8 @@ def log_series_styles(rec: rr.RecordingStream) -> None:
 def log_trace(rec: rr.RecordingStream, trace: pd.DataFrame, *, time_column: str = "time_s") -> int:
     """Send every known column of ``trace`` as one ``send_columns`` call per entity; NaNs are
     left out. Returns the number of entities sent."""
+    import rerun as rr
+
     if time_column not in trace.columns:
         raise HilError(
             f"rerun trace: no {time_column!r} column; found {', '.join(map(str, trace.columns))}"
@@ -400,8 +411,14 @@ class StepLogger:
     which skips rerun's per-value conversion (about twice as fast as ``rr.Scalars(v)``)."""
 
     def __init__(self, rec: rr.RecordingStream, columns: Iterable[str] | None = None) -> None:
+        import pyarrow as pa
+        import rerun as rr
+
         wanted = set(TRACE_ENTITIES) if columns is None else set(columns)
         self.rec = rec
+        self._pa_array, self._float64 = pa.array, pa.float64()
+        self._described = rr.DescribedComponentBatch
+        self._scalars = rr.Scalars.descriptor_scalars()
         self._channels = [(c, e) for c, e in TRACE_ENTITIES.items() if c in wanted]
         self.steps = 0
 
@@ -418,10 +435,10 @@ class StepLogger:
                 entities.append(entity)
                 values.append(v)
         self.rec.set_time(TIMELINE, duration=float(time_s))
-        array = pa.array(values, type=pa.float64())
-        rec_log = self.rec.log
+        array = self._pa_array(values, type=self._float64)
+        rec_log, described, scalars = self.rec.log, self._described, self._scalars
         for i, entity in enumerate(entities):
-            rec_log(entity, [rr.DescribedComponentBatch(_OneScalar(array.slice(i, 1)), _SCALARS)])
+            rec_log(entity, [described(_OneScalar(array.slice(i, 1)), scalars)])
         self.steps += 1
 
 
@@ -446,6 +463,9 @@ def read_rrd(
 
     Several files holding the same recording id (e.g. plant and VCU processes) are read as one
     recording: each is registered as its own layer of one segment of a local catalog server."""
+    import pandas as pd
+    import rerun as rr
+
     files = [Path(paths)] if isinstance(paths, str | Path) else [Path(p) for p in paths]
     if not files:
         raise HilError("read_rrd: no .rrd file given")
