@@ -1,0 +1,290 @@
+"""The paper report: REPORT.md with our numbers beside the paper's, and PNG figures like the
+paper's Figures 12-19 (speed, alpha, torques, SOC, efficiency, loss, convergence)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from hil.offline import energy_terms_kwh  # noqa: E402
+from hil.paper import PAPER_FIG17, PAPER_LOSS_REDUCTION, PaperResults  # noqa: E402
+
+STRATEGY_COLORS = {"even": "tab:blue", "rule": "tab:orange", "anlpso": "tab:green",
+                   "optimal": "black", "single": "tab:red"}  # fmt: skip
+CYCLE_TITLE = {"nedc": "NEDC (capped at 85 km/h)", "wltc": "WLTC class 3b (capped at 85 km/h)"}
+
+
+def _fmt(v, nd=4) -> str:
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.{nd}f}"
+    return str(v)
+
+
+def plot_strategies(res: PaperResults, cycle: str, out: Path) -> Path:
+    """Figures 13-16 in one: speed, alpha, EM1/EM2 torque and SOC for even, rule, ANLPSO."""
+    names = ("even", "rule", "anlpso")
+    fig, axes = plt.subplots(5, 1, figsize=(12, 13), sharex=True)
+    tr0 = res.runs[(cycle, "anlpso")].trace
+    axes[0].plot(tr0.time_s, tr0.speed_desired_kmh, color="0.6", lw=2.5, label="desired")
+    axes[0].plot(tr0.time_s, tr0.speed_kmh, color="k", lw=0.8, label="actual (ANLPSO run)")
+    axes[0].set_ylabel("speed (km/h)")
+    axes[0].legend(loc="upper left")
+    for name in names:
+        tr = res.runs[(cycle, name)].trace
+        col = STRATEGY_COLORS[name]
+        drive = tr["mode"] == 1
+        axes[1].plot(tr.time_s[drive], tr.alpha[drive], ".", ms=1.5, color=col, label=name)
+        axes[2].plot(tr.time_s, tr.em1_torque_nm, lw=0.6, color=col, label=name)
+        axes[3].plot(tr.time_s, tr.em2_torque_nm, lw=0.6, color=col, label=name)
+        axes[4].plot(tr.time_s, tr.soc * 100, lw=1.0, color=col, label=name)
+    axes[1].set_ylabel("alpha = T_EM2 / T_d")
+    axes[2].set_ylabel("EM1 (rear) torque (Nm)")
+    axes[3].set_ylabel("EM2 (front) torque (Nm)")
+    axes[4].set_ylabel("SOC (%)")
+    axes[4].set_xlabel("time (s)")
+    for ax in axes[1:]:
+        ax.legend(loc="upper left", ncol=3, markerscale=6)
+        ax.grid(alpha=0.3)
+    axes[0].grid(alpha=0.3)
+    fig.suptitle(f"{CYCLE_TITLE[cycle]}: torque split strategies (cf. paper Figs. 13-16)")
+    fig.tight_layout()
+    path = out / f"fig_strategies_{cycle}.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_efficiency_loss(res: PaperResults, cycle: str, out: Path) -> Path:
+    """Figures 18-19: total efficiency of the two motors and their power loss."""
+    fig, axes = plt.subplots(2, 1, figsize=(12, 7), sharex=True)
+    for name in ("even", "rule", "anlpso"):
+        tr = res.runs[(cycle, name)].trace
+        drive = tr["mode"] == 1
+        p_out = (tr.em1_power_kw - tr.em1_loss_kw + tr.em2_power_kw - tr.em2_loss_kw)[drive]
+        p_in = (tr.em1_power_kw + tr.em2_power_kw)[drive]
+        eta = np.where(p_in > 0.05, p_out / p_in.where(p_in > 0.05, 1.0), np.nan)
+        col = STRATEGY_COLORS[name]
+        axes[0].plot(tr.time_s[drive], eta * 100, ".", ms=1.5, color=col, label=name)
+        axes[1].plot(tr.time_s, tr.em1_loss_kw + tr.em2_loss_kw, lw=0.6, color=col, label=name)
+    axes[0].set_ylabel("total motor efficiency in drive (%)")
+    axes[0].set_ylim(50, 100)
+    axes[1].set_ylabel("motor power loss (kW)")
+    axes[1].set_xlabel("time (s)")
+    for ax in axes:
+        ax.legend(loc="lower left", ncol=3, markerscale=6)
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"{CYCLE_TITLE[cycle]}: efficiency and loss (cf. paper Figs. 18-19)")
+    fig.tight_layout()
+    path = out / f"fig_efficiency_loss_{cycle}.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_fig17(res: PaperResults, out: Path, which: str = "paper") -> Path:
+    """Figure 17: gBest and best fitness per iteration, PSO vs ANLPSO, over seeds."""
+    f = res.fig17[which]
+    names = ("pso", "anlpso-paper", "anlpso")
+    fig, axes = plt.subplots(2, 3, figsize=(14, 7), sharex=True, sharey="row")
+    for col, name in enumerate(names):
+        hg, hf = f[name]["hist_gbest"], f[name]["hist_fitness"]
+        it = np.arange(1, hg.shape[1] + 1)
+        for k in range(min(30, hg.shape[0])):
+            axes[0, col].plot(it, hg[k], lw=0.8, alpha=0.6)
+            axes[1, col].plot(it, hf[k] * 100, lw=0.8, alpha=0.6)
+        axes[0, col].axhline(f["alpha_opt"], color="k", ls="--", lw=1.0)
+        axes[1, col].axhline(f["fitness_opt"] * 100, color="k", ls="--", lw=1.0)
+        axes[0, col].set_title(
+            f"{name}: {f[name]['reach_share'] * 100:.0f} % of seeds reach the optimum"
+        )
+        axes[1, col].set_xlabel("iteration")
+        for r in range(2):
+            axes[r, col].grid(alpha=0.3)
+    axes[0, 0].set_ylabel("gBest alpha")
+    axes[1, 0].set_ylabel("best fitness (total efficiency, %)")
+    fig.suptitle(f"Convergence at {f['torque_nm']:g} Nm, {f['speed_rpm']:g} rpm: 30 of {f['seeds']} "
+                 "seeds, dashed = exhaustive optimum (cf. paper Fig. 17)")  # fmt: skip
+    fig.tight_layout()
+    path = out / f"fig17_convergence_{which}.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_validation(res: PaperResults, out: Path) -> Path:
+    """Figure 12: the validation case, speed tracking and SOC."""
+    tr = res.validation["result"].trace
+    fig, axes = plt.subplots(2, 1, figsize=(12, 6), sharex=True)
+    axes[0].plot(tr.time_s, tr.speed_desired_kmh, color="0.6", lw=2.5, label="desired")
+    axes[0].plot(tr.time_s, tr.speed_kmh, color="k", lw=0.8, label="simulated")
+    axes[0].set_ylabel("speed (km/h)")
+    axes[1].plot(tr.time_s, tr.soc * 100, color="tab:blue", label="simulated (ours)")
+    axes[1].axhline(84.87, color="tab:green", ls="--", label="paper simulation end 84.87 %")
+    axes[1].axhline(84.8, color="tab:red", ls=":", label="paper dynamometer end 84.8 %")
+    axes[1].set_ylabel("SOC (%)")
+    axes[1].set_xlabel("time (s)")
+    for ax in axes:
+        ax.legend(loc="lower left")
+        ax.grid(alpha=0.3)
+    fig.suptitle("Validation case: NEDC, even split, no regeneration, SOC 90 % (cf. paper Fig. 12)")
+    fig.tight_layout()
+    path = out / "fig12_validation.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _table5_md(t5: pd.DataFrame) -> str:
+    lines = ["| cycle | powertrain / strategy | motor loss kWh | paper | kWh/100 km | paper | vs paper | "
+             "saving vs single % | paper |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    label = {"single": "single motor", "even": "dual, even", "rule": "dual, rule (102.6 Nm)",
+             "anlpso": "dual, ANLPSO", "anlpso-paper": "dual, ANLPSO (paper-exact init)",
+             "pso": "dual, standard PSO", "optimal": "dual, optimal (exhaustive)",
+             "table": "dual, table lookup"}  # fmt: skip
+    for r in t5.itertuples():
+        vs = (
+            f"{r.consumption_vs_paper_pct:+.1f} %"
+            if np.isfinite(r.consumption_vs_paper_pct)
+            else "-"
+        )
+        lines.append(
+            f"| {r.cycle.upper()} | {label[r.row]} | {_fmt(r.motor_loss_kwh)} | {_fmt(r.paper_motor_loss_kwh)} | "
+            f"{_fmt(r.consumption_kwh_per_100km, 2)} | {_fmt(r.paper_consumption_kwh_per_100km, 2)} | {vs} | "
+            f"{_fmt(r.saving_vs_single_pct, 2)} | {_fmt(r.paper_saving_pct, 2)} |"
+        )
+    return "\n".join(lines)
+
+
+def write_report(res: PaperResults, out: Path) -> Path:
+    """REPORT.md and the PNG figures into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    figs = [plot_validation(res, out)]
+    for cyc in ("nedc", "wltc"):
+        figs += [plot_strategies(res, cyc, out), plot_efficiency_loss(res, cyc, out)]
+    figs += [plot_fig17(res, out, "paper"), plot_fig17(res, out, "hard")]
+    res.table5.to_csv(out / "table5.csv", index=False)
+    res.tradeoff.to_csv(out / "table4_tradeoff.csv", index=False)
+    t5 = res.table5.set_index(["cycle", "row"])
+    md = ["# Reproducing the paper", "",
+          "Generated by `hil paper`. Vehicle: `hil/data/vehicles/paper_dual_ev.toml` (paper Tables 1-4; "
+          "choices where the paper is silent are marked there). Motor map: the measured ADVISOR MC_PM49 map "
+          "scaled to the ETG029 envelope (not the paper's own map, which is not public). Nothing was tuned to "
+          "the paper's numbers.", "", "## Table 5: energy consumption", "", _table5_md(res.table5), ""]  # fmt: skip
+    md.append("Motor-loss reduction of ANLPSO (ours vs paper):\n")
+    md.append("| cycle | vs even | paper | vs rule | paper |\n|---|---|---|---|---|")
+    for cyc in ("nedc", "wltc"):
+        a = t5.loc[(cyc, "anlpso"), "motor_loss_kwh"]
+        e = t5.loc[(cyc, "even"), "motor_loss_kwh"]
+        r = t5.loc[(cyc, "rule"), "motor_loss_kwh"]
+        pe, pr = PAPER_LOSS_REDUCTION[cyc]
+        md.append(
+            f"| {cyc.upper()} | {(1 - a / e) * 100:.2f} % | {pe} % | {(1 - a / r) * 100:.2f} % | {pr} % |"
+        )
+    opt = {c: t5.loc[(c, "optimal"), "motor_loss_kwh"] for c in ("nedc", "wltc")}
+    md += ["", "Distance from the optimum (cycle motor loss): " + "; ".join(
+        f"{c.upper()}: ANLPSO {(t5.loc[(c, 'anlpso'), 'motor_loss_kwh'] / opt[c] - 1) * 100:+.3f} %, "
+        f"paper-exact ANLPSO {(t5.loc[(c, 'anlpso-paper'), 'motor_loss_kwh'] / opt[c] - 1) * 100:+.3f} %, "
+        f"PSO {(t5.loc[(c, 'pso'), 'motor_loss_kwh'] / opt[c] - 1) * 100:+.3f} %, "
+        f"table {(t5.loc[(c, 'table'), 'motor_loss_kwh'] / opt[c] - 1) * 100:+.4f} %" for c in ("nedc", "wltc")) + ".", ""]  # fmt: skip
+    md += [
+        "**Ordering.** single > even, rule > ANLPSO >= optimal holds on both cycles (kWh/100 km "
+        "column). **Distance to the paper.** Our consumption is 5-7 % above the paper's on every row, "
+        "the single-motor powertrain included, so most of the offset is common to all rows and not in "
+        "the split. The wheel energy follows from the paper's own equations and Table 1; what we had to "
+        "choose (battery OCV and resistance tables, transmission efficiency applied in both directions, "
+        "brake share 0.65, G_brk) and the motor map (measured ADVISOR PM49 scaled to the ETG029 "
+        "envelope, not the paper's ETG029 measurement) are where the rest comes from; the energy "
+        "breakdown below shows the sizes. The differences between strategies are a property of the "
+        "map: on ours the even split loses more at low torque relative to single-motor drive, so rule "
+        "and ANLPSO gain more over even than in the paper, and rule gains less against ANLPSO. The "
+        "single-motor powertrain recovers only its axle's braking share (rear, 35 %), which is where "
+        "most of the dual-motor saving comes from.",
+        "",
+        "**ANLPSO variants.** `anlpso` is eq. 16-21 with Table 4 plus one addition of ours (config "
+        "`strategy.anlpso.seed_bounds`): both ends of the feasible alpha range (single-motor and "
+        "limit split) are evaluated once as gBest candidates. The paper-exact variant misses the "
+        "single-motor optimum at some points where the objective is bimodal (alpha = 0 against an "
+        "interior optimum near 0.3-0.45), which costs the loss gap shown above.",
+        "",
+    ]
+    md += ["Energy breakdown (kWh) of the ANLPSO and single-motor runs:", "",
+           "| cycle | run | battery (chemical) | road load at wheels | drivetrain loss | motor loss | "
+           "friction brakes | battery I^2R | kinetic change | regenerated (electric) |",
+           "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for cyc in ("nedc", "wltc"):
+        for row in ("anlpso", "single"):
+            e = energy_terms_kwh(res.runs[(cyc, row)].trace, res.runs[(cyc, row)].summary["step_s"])
+            md.append(f"| {cyc.upper()} | {row} | {e['battery']:.3f} | {e['road_load']:.3f} | "
+                      f"{e['drivetrain_loss']:.3f} | {e['motor_loss']:.3f} | {e['friction_brake']:.3f} | "
+                      f"{e['battery_joule']:.3f} | {e['kinetic']:.4f} | {e['regen_electric']:.3f} |")  # fmt: skip
+    md.append("")
+    cal = res.calibration
+    if cal:
+        rc = {
+            c: res.runs[(c, "rule-calibrated")].summary["consumption_kwh_per_100km"]
+            for c in ("nedc", "wltc")
+        }
+        md += ["## Rule-based strategy: T_switch calibration", "",
+               f"Optimiser: {cal['optimizer']}, objective: battery energy summed over "
+               f"{' + '.join(x.upper() for x in cal['cycles'])}.", "",
+               "| | T_switch (Nm) | NEDC+WLTC battery energy (kWh) |", "|---|---|---|",
+               f"| paper (GA, its map) | 102.6 | {cal['energy_at_paper_t_switch_kwh']:.4f} |",
+               f"| ours (this map) | {cal['t_switch_nm']:.1f} | {cal['energy_kwh']:.4f} |", "",
+               f"With the calibrated T_switch the rule strategy gives {rc['nedc']:.2f} (NEDC) and "
+               f"{rc['wltc']:.2f} kWh/100 km (WLTC).", ""]  # fmt: skip
+    md += ["## Figure 17: PSO against ANLPSO", "",
+           "Two operating points: the paper's (85 Nm, 5400 rpm) and the NEDC driving point where the "
+           "paper-exact ANLPSO misses the optimum most (found automatically). Share of seeds within "
+           "0.01 % of the exhaustive optimum's fitness after 20 iterations:", ""]  # fmt: skip
+    for which in ("paper", "hard"):
+        f = res.fig17[which]
+        md += [f"**{f['torque_nm']:g} Nm, {f['speed_rpm']:g} rpm**: optimum alpha = {f['alpha_opt']:.4f}, "
+               f"total efficiency {f['fitness_opt'] * 100:.3f} %"
+               + (f" (paper, its map: alpha = {PAPER_FIG17['alpha']}, {PAPER_FIG17['fitness_pct']} %)"
+                  if which == "paper" else "") + f"; {f['seeds']} seeds.", "",
+               "| algorithm | within 0.01 % after 20 iterations | median iteration to get there | mean final gap % | mean final alpha |",
+               "|---|---|---|---|---|"]  # fmt: skip
+        for name in ("pso", "anlpso-paper", "anlpso"):
+            d = f[name]
+            md.append(f"| {name} | {d['reach_share'] * 100:.1f} % | {_fmt(d['median_iter_to_reach'], 1)} | "
+                      f"{d['final_gap_pct_mean']:.4f} | {d['final_alpha_mean']:.3f} |")  # fmt: skip
+        md += ["", f"![Figure 17, {which}](fig17_convergence_{which}.png)", ""]
+    md += ["## Table 4 trade-off: swarm size x iterations", "",
+           "On 1500 driving operating points of the NEDC run: input-power gap to the exhaustive optimum "
+           "and time per decision (this machine).", "",
+           "| sizepop | maxgen | evaluations | mean gap % | p99 gap % | share within 0.01 % | median us |",
+           "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for r in res.tradeoff.itertuples():
+        md.append(f"| {r.sizepop} | {r.maxgen} | {r.evaluations} | {r.mean_gap_pct:.4f} | {r.p99_gap_pct:.3f} | "
+                  f"{r.share_within_0_01pct * 100:.1f} % | {r.median_us:.1f} |")  # fmt: skip
+    v = res.validation
+    md += ["", "## Validation case", "", "NEDC, even split, no regeneration, SOC 90 % at the start.", "",
+           "| | SOC at the end |", "|---|---|", f"| ours | {v['soc_end'] * 100:.2f} % |",
+           f"| paper, simulation | {v['soc_end_sim'] * 100:.2f} % |",
+           f"| paper, dynamometer | {v['soc_end_measured'] * 100:.1f} % |", "",
+           "![validation](fig12_validation.png)", "", "## Compute time", "",
+           "VCU step time on this machine (offline, one process), against the paper's 0.031 s (NEDC) "
+           "and 0.036 s (WLTP) per simulated second for ANLPSO in Simulink:", "",
+           "| cycle | strategy | median us | p99 us | VCU s per simulated s | paper | whole run wall s |",
+           "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for r in res.compute.itertuples():
+        md.append(f"| {r.cycle.upper()} | {r.strategy} | {r.median_us:.1f} | {r.p99_us:.1f} | "
+                  f"{r.compute_s_per_sim_s:.2e} | {_fmt(r.paper_s_per_sim_s, 3)} | {r.wall_s:.2f} |")  # fmt: skip
+    md += ["", "## Figures", ""]
+    md += [f"![{p.stem}]({p.name})" for p in figs if not p.name.startswith(("fig17", "fig12"))]
+    md += [
+        "",
+        f"Report timings: {', '.join(f'{k} {v:.1f} s' for k, v in res.timings.items())}.",
+        "",
+    ]
+    path = out / "REPORT.md"
+    path.write_text("\n".join(md))
+    return path

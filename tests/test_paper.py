@@ -1,0 +1,53 @@
+"""``hil paper``: the report is produced, its numbers are the simulator's, the studies are sound."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+
+from hil.paper import calibrate_t_switch, figure17
+from tests.sims import base_config
+from tests.test_cli_sim import hil
+
+
+def test_paper_command_writes_report(tmp_path) -> None:
+    r = hil("paper", "--out", str(tmp_path), "--seeds", "8", "--no-calibration")
+    assert r.returncode == 0, r.stderr
+    md = (tmp_path / "REPORT.md").read_text()
+    for needle in (
+        "## Table 5",
+        "## Figure 17",
+        "## Table 4 trade-off",
+        "## Validation case",
+        "84.87 %",
+    ):
+        assert needle in md
+    for png in ("fig12_validation.png", "fig_strategies_nedc.png", "fig_strategies_wltc.png",
+                "fig_efficiency_loss_nedc.png", "fig17_convergence_paper.png", "fig17_convergence_hard.png"):  # fmt: skip
+        assert (tmp_path / png).stat().st_size > 20_000
+    t5 = pd.read_csv(tmp_path / "table5.csv")
+    nedc = t5[t5.cycle == "nedc"].set_index("row")
+    assert nedc.loc["anlpso", "paper_consumption_kwh_per_100km"] == 17.88
+    assert (
+        nedc.loc["single", "consumption_kwh_per_100km"]
+        > nedc.loc["even", "consumption_kwh_per_100km"]
+    )
+    to = pd.read_csv(tmp_path / "table4_tradeoff.csv")
+    assert len(to) == 16 and to["mean_gap_pct"].max() < 0.05
+
+
+def test_figure17_hard_point_separates_the_algorithms() -> None:
+    # A bimodal point of our map (single motor vs an interior split): ANLPSO with range-end
+    # candidates always finds the single-motor optimum, the paper-exact variants often do not.
+    f = figure17(base_config("nedc"), seeds=40, torque_nm=66.54, speed_rpm=4292.0)
+    assert f["alpha_opt"] == pytest.approx(0.0, abs=1e-6)
+    assert f["anlpso"]["reach_share"] == 1.0
+    assert f["pso"]["reach_share"] < 0.95 and f["anlpso-paper"]["reach_share"] < 0.95
+
+
+def test_t_switch_calibration_finds_a_minimum() -> None:
+    cal = calibrate_t_switch(base_config("nedc"), cycles=("nedc",))
+    energies = dict(cal["evaluations"])
+    assert cal["energy_kwh"] == min(energies.values())
+    assert cal["energy_kwh"] <= cal["energy_at_paper_t_switch_kwh"]
+    assert 0.0 <= cal["t_switch_nm"] <= 234.0
