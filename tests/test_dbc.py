@@ -38,6 +38,7 @@ MESSAGES = {
 # payload signal -> (message, length, signed, factor, unit)
 SIGNALS = {
     "step_counter": ("DYNO_Sync", 32, False, 1, ""),
+    "run_state": ("DYNO_Sync", 4, False, 1, ""),
     "speed_desired_kmh": ("DYNO_Sync", 16, False, 0.01, "km/h"),
     "accel_pedal": ("DYNO_Driver", 16, False, 0.0001, ""),
     "brake_cmd": ("DYNO_Driver", 16, False, 0.0001, ""),

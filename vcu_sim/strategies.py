@@ -96,6 +96,11 @@ class SplitStrategy:
         """Alpha within [lo, hi] (already feasible)."""
         raise NotImplementedError
 
+    def begin_step(self) -> None:
+        """Called once per VCU task, whether or not a split is needed: a stochastic strategy
+        draws its random numbers here, so the stream stays aligned with the step count (a HIL
+        run whose quantised inputs change one mode decision does not shift later decisions)."""
+
     def fitness(self, td: float, n1: float, n2: float, alpha: float) -> float:
         """Total efficiency of the two motors at this split (eq. 21)."""
         return float(k.fitness(*self._m, n1, n2, td, alpha))
@@ -161,6 +166,10 @@ class Swarm(SplitStrategy):
         self._coef = np.array(coef, float)
         self._n_rand = 2 * self._size + 2 * self._gen * self._size
         self._no_hist = np.empty(0)
+        self._pending: np.ndarray | None = None
+
+    def begin_step(self) -> None:
+        self._pending = self.rng.random(self._n_rand)
 
     def alpha(self, td_nm, n1_rpm, n2_rpm, t1_max, t2_max):
         lo, hi = feasible_range(td_nm, t1_max, t2_max, self.alpha_max)
@@ -173,10 +182,13 @@ class Swarm(SplitStrategy):
     def run(self, td, n1, n2, lo, hi, history: bool = False):
         """One optimisation; returns (alpha, fitness, gbest per iteration, fitness per iteration)."""
         gen = self._gen
+        rand, self._pending = self._pending, None
+        if rand is None:
+            rand = self.rng.random(self._n_rand)
         hg = np.empty(gen) if history else self._no_hist
         hf = np.empty(gen) if history else self._no_hist
         a, f = k.swarm(*self._m, n1, n2, td, lo, hi, self.adaptive, self._seed_bounds, self._coef,
-                       self._size, gen, self.rng.random(self._n_rand), hg, hf)  # fmt: skip
+                       self._size, gen, rand, hg, hf)  # fmt: skip
         return float(a), float(f), hg, hf
 
 

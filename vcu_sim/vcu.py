@@ -85,6 +85,7 @@ class Vcu:
     # -- lower layer --------------------------------------------------------------------------
     def step(self, inp: VcuInputs) -> VcuOutputs:
         """One VCU task: read inputs, decide the mode, split the torque."""
+        self.strategy.begin_step()
         if not inp.inputs_valid:
             return VcuOutputs.safe_state()
         td = self.drive_demand_nm(inp)

@@ -55,6 +55,30 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
     return load_config(args.config, ov)
 
 
+def config_argv(args: argparse.Namespace) -> list[str]:
+    """The configuration options of ``args`` as a command line (to start a child process)."""
+    out: list[str] = []
+    for opt in (
+        "config",
+        "cycle",
+        "strategy",
+        "powertrain",
+        "soc0",
+        "seed",
+        "step",
+        "cap",
+        "cap_method",
+    ):
+        v = getattr(args, opt, None)
+        if v is not None:
+            out += [f"--{opt.replace('_', '-')}", str(v)]
+    if getattr(args, "no_regen", False):
+        out.append("--no-regen")
+    for s in getattr(args, "set", []):
+        out += ["--set", s]
+    return out
+
+
 def _float(text: str, option: str) -> float:
     try:
         return float(text)

@@ -1,0 +1,55 @@
+"""``hil plant``: the plant's nodes (DYNO, MCU1, MCU2, BMS, BRK) alone on a bus."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from hil.commands._common import add_config_arguments, config_from_args, format_summary, run_dir
+
+
+def add_bus_arguments(p: argparse.ArgumentParser, *, default_bus: str | None = None) -> None:
+    """--bus and --clock, shared by plant, vcu and run."""
+    p.add_argument("--bus", default=default_bus, metavar="SPEC",
+                   help="socketcan:vcan0 | socketcan:can0 | virtual:<name>")  # fmt: skip
+    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lockstep: plant is the time master (default); realtime: monotonic deadlines")  # fmt: skip
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("plant", help="run the plant side alone on a CAN bus",
+                       description="Play the cycle as the plant's CAN nodes; waits for a VCU.")  # fmt: skip
+    add_bus_arguments(p, default_bus="socketcan:vcan0")
+    add_config_arguments(p)
+    p.add_argument("--out", metavar="DIR", help="output folder (default: recordings/<run-id>)")
+    p.add_argument("--record", nargs="?", const="log", metavar="FMT",
+                   help="record every frame on the bus (log, asc, blf, csv, trc, mf4)")  # fmt: skip
+    p.add_argument("--command-timeout", type=float, default=1.0, metavar="S",
+                   help="lock-step: wait this long for the VCU's answer, then brake safely")  # fmt: skip
+    p.add_argument("--peer-timeout", type=float, default=5.0, metavar="S",
+                   help="stop with an error when the VCU is silent this long")  # fmt: skip
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from hil.bus import parse_bus_spec
+    from hil.hilrun import StopOnSignal, check_bus_usable, run_plant
+
+    cfg = config_from_args(args)
+    spec = parse_bus_spec(args.bus)
+    check_bus_usable(spec)
+    out = (
+        Path(args.out)
+        if args.out
+        else run_dir("recordings", "plant", cfg.cycle_name, cfg.strategy.name)
+    )
+    with StopOnSignal() as sig:
+        code, summary = run_plant(cfg, spec, args.clock, out, record=args.record, stop=sig.event,
+                                  command_timeout_s=args.command_timeout,
+                                  peer_timeout_s=args.peer_timeout)  # fmt: skip
+    if sig.reason:
+        print(f"plant: stopped by {sig.reason}")
+    if summary:
+        print(format_summary(summary))
+    print(f"  output: {out}")
+    return code

@@ -1,0 +1,70 @@
+"""``hil run``: plant and VCU over a CAN bus (two OS processes on SocketCAN, or threads on the
+virtual bus where the kernel has none), then the same summary as ``hil sim``."""
+
+from __future__ import annotations
+
+import argparse
+
+from hil.commands._common import (
+    add_config_arguments,
+    config_argv,
+    config_from_args,
+    format_summary,
+    run_dir,
+)
+from hil.commands.plant import add_bus_arguments
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="HIL run: plant and VCU over CAN (the main job)",
+                       description="Run a cycle with the VCU and the plant talking over a CAN bus. "
+                       "Without --bus: socketcan vcan0 if present, else python-can's virtual bus.")  # fmt: skip
+    add_bus_arguments(p)
+    add_config_arguments(p)
+    p.add_argument("--out", metavar="DIR", help="output folder (default: recordings/<run-id>)")
+    p.add_argument("--record", default="log", metavar="FMT",
+                   help="bus log format: log (candump, default), asc, blf, csv, trc, mf4, or none")  # fmt: skip
+    p.add_argument("--threads", action="store_true", help="both sides in this process (any bus)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from hil.hilrun import StopOnSignal, check_bus_usable, resolve_bus, run_processes, run_threads
+
+    cfg = config_from_args(args)
+    spec, notice = resolve_bus(args.bus)
+    if notice:
+        print(notice)
+    check_bus_usable(spec)
+    record = None if args.record == "none" else args.record
+    out = run_dir("recordings", "run", cfg.cycle_name, cfg.strategy.name) if not args.out else None
+    if out is None:
+        from pathlib import Path
+
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+    in_process = args.threads or spec.interface == "virtual"
+    with StopOnSignal() as sig:
+        if in_process:
+            code, s = run_threads(cfg, spec, args.clock, out, record=record, stop=sig.event)
+        else:
+            code, s = run_processes(
+                config_argv(args), spec, args.clock, out, record=record, stop=sig.event
+            )
+    if sig.reason:
+        print(f"hil run: stopped by {sig.reason}")
+    mode = "threads" if in_process else "two processes"
+    print(f"hil run: {s.get('cycle', cfg.cycle_name)} / {s.get('strategy', cfg.strategy.name)} / "
+          f"{spec.interface}:{spec.channel} ({mode}, {args.clock})")  # fmt: skip
+    if s:
+        print(format_summary(s))
+        for key in ("x_real_time", "plant_fallback_steps", "vcu_safe_state_steps", "plant_rx_errors", "vcu_rx_errors",
+                    "vcu_task_period_jitter_median_us", "vcu_task_period_jitter_p99_us",
+                    "vcu_task_period_jitter_max_us", "vcu_task_deadline_misses",
+                    "plant_frame_period_jitter_median_us", "plant_frame_period_jitter_p99_us",
+                    "plant_frame_period_jitter_max_us"):  # fmt: skip
+            if key in s:
+                v = s[key]
+                print(f"  {key:<42} {v:.4g}" if isinstance(v, float) else f"  {key:<42} {v}")
+    print(f"  output: {out}")
+    return code

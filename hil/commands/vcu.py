@@ -1,0 +1,41 @@
+"""``hil vcu``: the VCU application alone on a bus (facing a plant, a real bus or a replay)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from hil.commands._common import add_config_arguments, config_from_args, write_json
+from hil.commands.plant import add_bus_arguments
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("vcu", help="run the VCU alone on a CAN bus",
+                       description="The VCU: reads plant frames, splits the torque, sends commands.")  # fmt: skip
+    add_bus_arguments(p, default_bus="socketcan:vcan0")
+    add_config_arguments(p)
+    p.add_argument("--peer-timeout", type=float, default=5.0, metavar="S",
+                   help="stop with an error when the plant is silent this long")  # fmt: skip
+    p.add_argument("--report", metavar="FILE", help="write the VCU's report as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from hil.bus import parse_bus_spec
+    from hil.hilrun import StopOnSignal, check_bus_usable, run_vcu
+
+    cfg = config_from_args(args)
+    spec = parse_bus_spec(args.bus)
+    check_bus_usable(spec)
+    with StopOnSignal() as sig:
+        code, rep = run_vcu(cfg, spec, args.clock, stop=sig.event, peer_timeout_s=args.peer_timeout)
+    if sig.reason:
+        print(f"vcu: stopped by {sig.reason}")
+    rep["vcu_exit"] = code
+    if args.report:
+        write_json(Path(args.report), rep)
+    print(
+        "vcu: "
+        + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in rep.items())
+    )
+    return code

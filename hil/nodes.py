@@ -1,0 +1,500 @@
+"""The two sides of a HIL run on a CAN bus: the plant's nodes (DYNO, MCU1, MCU2, BMS, BRK) and
+the VCU, each a loop around the pure models, with the lock-step or the real-time clock.
+
+Lock-step: the plant is the time master. For step k it sends its node frames and DYNO_Sync(k);
+the VCU answers VCU_TorqueCmd, VCU_BrakeCmd, VCU_Status and VCU_Demand stamped k; the plant
+advances when all four have arrived. Real-time: both sides run on absolute deadlines of a
+monotonic clock and use the latest valid frames; jitter and deadline misses are measured.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+import numpy as np
+
+from hil.codec import Encoder, Receiver, fill_dataclass, load_dbc
+from hil.config import RunConfig
+from hil.offline import build_plant, build_vcu, records_to_trace, summarize
+from plant.model import StepRecord
+from vcu_sim.interface import Mode, VcuInputs, VcuOutputs
+
+log = logging.getLogger(__name__)
+
+#: Plant frames of one step, sent in this order, then DYNO_Sync.
+PLANT_MESSAGES = ("DYNO_Driver", "DYNO_Road", "MCU1_Status", "MCU1_Limits", "MCU2_Status",
+                  "MCU2_Limits", "BMS_Status", "BMS_Limits", "BRK_Status")  # fmt: skip
+SYNC = "DYNO_Sync"
+#: The VCU's answer, in the order it is sent.
+VCU_MESSAGES = ("VCU_TorqueCmd", "VCU_BrakeCmd", "VCU_Status", "VCU_Demand")
+#: What the VCU's inputs are built from (must all be fresh and valid).
+VCU_INPUT_MESSAGES = ("DYNO_Driver", "MCU1_Status", "MCU1_Limits", "MCU2_Status", "MCU2_Limits",
+                      "BMS_Status", "BMS_Limits")  # fmt: skip
+STEP_ECHO = {"VCU_TorqueCmd": "torque_cmd_step", "VCU_BrakeCmd": "brake_cmd_step",
+             "VCU_Status": None, "VCU_Demand": "status_step"}  # fmt: skip
+RUN, END = 0, 1
+CLOCKS = ("lockstep", "realtime")
+
+
+class PeerLost(Exception):  # noqa: N818 - a run outcome
+    """The other side has been silent for longer than its timeout."""
+
+
+class Stopped(Exception):  # noqa: N818 - a run outcome
+    """The run was stopped from outside (signal or stop event)."""
+
+
+@dataclass
+class Timing:
+    """Start times of a periodic task, against its deadlines (seconds of a monotonic clock)."""
+
+    period_s: float
+    lateness_s: list[float] = field(default_factory=list)
+    starts_s: list[float] = field(default_factory=list)
+    busy_s: list[float] = field(default_factory=list)
+
+    def summary(self, prefix: str) -> dict[str, float]:
+        """Period jitter (median, p99, max of |period - nominal|), lateness and misses."""
+        if len(self.starts_s) < 3:
+            return {}
+        periods = np.diff(self.starts_s)
+        jit = np.abs(periods - self.period_s) * 1e6
+        late = np.asarray(self.lateness_s) * 1e6
+        busy = np.asarray(self.busy_s)
+        return {
+            f"{prefix}_period_jitter_median_us": float(np.median(jit)),
+            f"{prefix}_period_jitter_p99_us": float(np.percentile(jit, 99)),
+            f"{prefix}_period_jitter_max_us": float(jit.max()),
+            f"{prefix}_start_lateness_p99_us": float(np.percentile(late, 99)),
+            f"{prefix}_deadline_misses": int(
+                np.count_nonzero(late + busy * 1e6 > self.period_s * 1e6)
+            ),
+        }
+
+
+def _sleep_until(t: float, clock: Callable[[], float], stop: threading.Event) -> None:
+    while True:
+        dt = t - clock()
+        if dt <= 0:
+            return
+        if stop.wait(min(dt, 0.05)) if dt > 0.002 else False:
+            raise Stopped("stop requested")
+        if dt <= 0.002:
+            while clock() < t:  # the last 2 ms spin: sleep granularity would show as jitter
+                pass
+            return
+
+
+# --------------------------------------------------------------------------------------------
+# the plant side
+
+
+class PlantNode:
+    """The vehicle on the dyno with its controllers, playing the configured cycle on a bus."""
+
+    def __init__(
+        self,
+        cfg: RunConfig,
+        bus: can.BusABC,
+        *,
+        clock: str = "lockstep",
+        command_timeout_s: float = 1.0,
+        startup_timeout_s: float = 30.0,
+        peer_timeout_s: float = 5.0,
+        stop: threading.Event | None = None,
+        on_sent: Callable[[can.Message], None] | None = None,
+        max_steps: int | None = None,
+    ) -> None:
+        if clock not in CLOCKS:
+            raise ValueError(f"clock {clock!r}: expected one of {', '.join(CLOCKS)}")
+        self.cfg = cfg
+        self.bus = bus
+        self.clock_mode = clock
+        self.db = load_dbc()
+        self.enc = Encoder(self.db)
+        self.rx = Receiver(self.db, messages=VCU_MESSAGES)
+        self.plant = build_plant(cfg)
+        self.n_steps = (
+            self.plant.n_steps if max_steps is None else min(max_steps, self.plant.n_steps)
+        )
+        self.command_timeout_s = command_timeout_s
+        self.startup_timeout_s = startup_timeout_s
+        self.peer_timeout_s = peer_timeout_s
+        self.stop = stop or threading.Event()
+        self.on_sent = on_sent
+        self.dt = cfg.dt_s
+        self.timing = Timing(self.dt)
+        self.fallback_steps = 0
+        self.late_commands = 0
+        self.k = 0
+        self.outcome = "running"
+
+    # frames -----------------------------------------------------------------------------
+    def _values(self, k: int, sensed, state, last: StepRecord | None) -> dict[str, float]:
+        v: dict[str, float] = {f: getattr(sensed.inputs, f) for f in VcuInputs.__dataclass_fields__}
+        v.update(
+            run_state=RUN,
+            step_counter=k,
+            speed_desired_kmh=sensed.speed_desired_kmh,
+            distance_m=state.distance_m,
+            road_grade_pct=float(self.plant.grade[k]) * 100.0,
+            em1_torque_nm=last.em1_torque_nm if last else 0.0,
+            em2_torque_nm=last.em2_torque_nm if last else 0.0,
+            em1_dc_power_kw=last.em1_power_w / 1e3 if last else 0.0,
+            em2_dc_power_kw=last.em2_power_w / 1e3 if last else 0.0,
+            em1_efficiency=last.em1_efficiency if last else 0.0,
+            em2_efficiency=last.em2_efficiency if last else 0.0,
+            hyd_brake_front_applied_nm=last.hyd_brake_front_nm if last else 0.0,
+            hyd_brake_rear_applied_nm=last.hyd_brake_rear_nm if last else 0.0,
+            brake_fallback=int(last.brake_fallback) if last else 0,
+        )
+        return v
+
+    def _send(self, name: str, values: dict[str, float]) -> None:
+        msg = self.enc.encode(name, values)
+        self.bus.send(msg)
+        if self.on_sent is not None:
+            self.on_sent(msg)
+
+    def _send_step(self, values: dict[str, float]) -> None:
+        for name in PLANT_MESSAGES:
+            self._send(name, values)
+        self._send(SYNC, values)
+
+    def _command(
+        self, got: dict[str, dict[str, float]]
+    ) -> tuple[VcuOutputs | None, VcuOutputs, float]:
+        """(command to apply or None for the safe state, VCU outputs for the trace, compute us)."""
+        tq, br = got.get("VCU_TorqueCmd"), got.get("VCU_BrakeCmd")
+        st, dm = got.get("VCU_Status", {}), got.get("VCU_Demand", {})
+        if tq is None or br is None:
+            return None, VcuOutputs.safe_state(), math.nan
+        out = VcuOutputs(
+            mode=int(st.get("mode", Mode.SAFE_STATE)),
+            em1_torque_cmd_nm=tq["em1_torque_cmd_nm"],
+            em2_torque_cmd_nm=tq["em2_torque_cmd_nm"],
+            hyd_brake_front_nm=br["hyd_brake_front_nm"],
+            hyd_brake_rear_nm=br["hyd_brake_rear_nm"],
+            alpha=st.get("alpha", 0.0),
+            drive_torque_demand_nm=st.get("drive_torque_demand_nm", 0.0),
+            brake_torque_demand_nm=dm.get("brake_torque_demand_nm", 0.0),
+        )
+        return (
+            (None if out.mode == Mode.SAFE_STATE else out),
+            out,
+            st.get("vcu_compute_us", math.nan),
+        )
+
+    # lock-step --------------------------------------------------------------------------
+    def _await_answer(self, k: int, values: dict[str, float], vtime: float) -> dict[str, dict]:
+        """Collect the VCU's four frames for step k (valid ones with the right step echo).
+
+        Returns what arrived valid; missing or invalid frames are simply absent. At k == 0 the
+        whole step is re-sent until the VCU answers (it may still be starting)."""
+        echo = k & 0xFFFF
+        got: dict[str, dict[str, float]] = {}
+        arrived: set[int] = set()
+        ids = {self.enc.frame_id(n): n for n in VCU_MESSAGES}
+        clock = time.monotonic
+        t_start = clock()
+        resend_at = t_start + 0.2
+        limit = self.startup_timeout_s if k == 0 else self.command_timeout_s
+        while len(arrived) < len(VCU_MESSAGES):
+            if self.stop.is_set():
+                raise Stopped("stop requested")
+            now = clock()
+            if now - t_start > limit:
+                if k == 0:
+                    raise PeerLost(f"no answer from the VCU within {limit:g} s of the first step")
+                self.late_commands += 1
+                if now - self._last_vcu_rx > self.peer_timeout_s:
+                    raise PeerLost(f"VCU silent for {now - self._last_vcu_rx:.1f} s (step {k})")
+                return got
+            if k == 0 and now > resend_at:
+                self._send_step(values)
+                resend_at = now + 0.2
+            msg = self.bus.recv(timeout=0.05)
+            if msg is None:
+                continue
+            name = self.rx.feed(msg, vtime)
+            if msg.arbitration_id in ids:
+                self._last_vcu_rx = clock()
+                if name is None:  # invalid (CRC, counter, length): counts as this step's frame
+                    arrived.add(msg.arbitration_id)
+                    continue
+                vals = self.rx.message_values(name)
+                key = STEP_ECHO[name]
+                if key is not None and int(vals[key]) != echo:
+                    continue  # a late frame of an earlier step
+                got[name] = dict(vals)
+                arrived.add(msg.arbitration_id)
+        return got
+
+    def run(self) -> tuple[Any, dict[str, Any]]:
+        """Play the cycle; returns (trace DataFrame, summary). Raises PeerLost or Stopped."""
+        state = self.plant.initial_state(self.cfg.soc0)
+        recs: list[StepRecord] = []
+        outs: list[VcuOutputs] = []
+        comp: list[float] = []
+        last: StepRecord | None = None
+        self._last_vcu_rx = time.monotonic()
+        clock = time.monotonic
+        t0 = clock()
+        pending_cmd: VcuOutputs | None = None
+        pending_out: VcuOutputs = VcuOutputs.safe_state()
+        pending_us = math.nan
+        try:
+            for k in range(self.n_steps):
+                self.k = k
+                if self.stop.is_set():
+                    raise Stopped("stop requested")
+                sensed = self.plant.sense(state)
+                values = self._values(k, sensed, state, last)
+                if self.clock_mode == "lockstep":
+                    self.timing.starts_s.append(clock())
+                    self._send_step(values)
+                    got = self._await_answer(k, values, k * self.dt)
+                    cmd, out, us = self._command(got)
+                else:
+                    deadline = t0 + k * self.dt
+                    _sleep_until(deadline, clock, self.stop)
+                    start = clock()
+                    self.timing.starts_s.append(start)
+                    self.timing.lateness_s.append(start - deadline)
+                    self._drain(start)
+                    got = {
+                        n: self.rx.message_values(n)
+                        for n in VCU_MESSAGES
+                        if self.rx.fresh(n, start)
+                    }
+                    cmd, out, us = self._command(got)
+                    self._send_step(values)
+                    if start - self._last_vcu_rx > self.peer_timeout_s:
+                        raise PeerLost(
+                            f"VCU silent for {start - self._last_vcu_rx:.1f} s (step {k})"
+                        )
+                    pending_cmd, pending_out, pending_us = cmd, out, us
+                    self.timing.busy_s.append(clock() - start)
+                if cmd is None:
+                    self.fallback_steps += 1
+                state, rec = self.plant.step(state, sensed, cmd)
+                recs.append(rec)
+                outs.append(out)
+                comp.append(us)
+                last = rec
+            self.outcome = "completed"
+        finally:
+            self._finish(values if self.k else None)
+            wall = clock() - t0
+        _ = (pending_cmd, pending_out, pending_us)
+        trace = records_to_trace(recs, outs, comp)
+        summary = summarize(trace, self.cfg, self.cfg.cycle(), self.cfg.strategy.name, wall)
+        summary.update(self.report(wall, len(recs)))
+        return trace, summary
+
+    def _drain(self, now: float) -> None:
+        while True:
+            msg = self.bus.recv(timeout=0.0)
+            if msg is None:
+                return
+            if self.rx.feed(msg, now) is not None or msg.arbitration_id in self._vcu_ids:
+                self._last_vcu_rx = now
+
+    @property
+    def _vcu_ids(self) -> set[int]:
+        return {self.enc.frame_id(n) for n in VCU_MESSAGES}
+
+    def _finish(self, values: dict[str, float] | None) -> None:
+        """Tell the VCU the run is over (a few DYNO_Sync END frames)."""
+        v = dict(values or {"step_counter": self.k, "speed_desired_kmh": 0.0})
+        v["run_state"] = END
+        for _ in range(3):
+            try:
+                self._send(SYNC, v)
+            except can.CanError:
+                break
+
+    def report(self, wall_s: float, steps: int) -> dict[str, Any]:
+        """HIL figures of the plant side."""
+        sim_s = steps * self.dt
+        r: dict[str, Any] = {
+            "clock": self.clock_mode,
+            "steps": steps,
+            "hil_wall_s": wall_s,
+            "x_real_time": sim_s / wall_s if wall_s > 0 else math.nan,
+            "plant_fallback_steps": self.fallback_steps,
+            "plant_late_commands": self.late_commands,
+            "plant_rx": self.rx.summary(),
+            "plant_rx_errors": self.rx.stats.total_errors,
+        }
+        if self.clock_mode == "realtime":
+            r.update(self.timing.summary("plant_frame"))
+        return r
+
+
+# --------------------------------------------------------------------------------------------
+# the VCU side
+
+
+class VcuNode:
+    """The VCU application on a bus: reads plant frames, steps the VCU, sends its commands."""
+
+    def __init__(
+        self,
+        cfg: RunConfig,
+        bus: can.BusABC,
+        *,
+        clock: str = "lockstep",
+        peer_timeout_s: float = 5.0,
+        startup_timeout_s: float = 60.0,
+        stop: threading.Event | None = None,
+        on_sent: Callable[[can.Message], None] | None = None,
+        tamper: Callable[[str, int, can.Message], can.Message | None] | None = None,
+    ) -> None:
+        if clock not in CLOCKS:
+            raise ValueError(f"clock {clock!r}: expected one of {', '.join(CLOCKS)}")
+        self.cfg = cfg
+        self.bus = bus
+        self.clock_mode = clock
+        self.db = load_dbc()
+        self.enc = Encoder(self.db)
+        self.rx = Receiver(self.db, messages=(*PLANT_MESSAGES, SYNC))
+        self.vcu = build_vcu(cfg)
+        self.dt = cfg.dt_s
+        self.peer_timeout_s = peer_timeout_s
+        self.startup_timeout_s = startup_timeout_s
+        self.stop = stop or threading.Event()
+        self.on_sent = on_sent
+        self.tamper = tamper
+        self.timing = Timing(self.dt)
+        self.steps = 0
+        self.safe_steps = 0
+        self.compute_us: list[float] = []
+        self.outcome = "running"
+        self._last: tuple[int, dict[str, float]] | None = None
+
+    def _inputs(self, now: float) -> VcuInputs:
+        valid = self.rx.all_fresh(VCU_INPUT_MESSAGES, now)
+        if not valid:
+            return VcuInputs(**{f: 0.0 for f in VcuInputs.__dataclass_fields__ if f != "inputs_valid"},
+                             inputs_valid=False)  # fmt: skip
+        return fill_dataclass(VcuInputs, self.rx.values, inputs_valid=True)
+
+    def _answer(self, k: int, values: dict[str, float]) -> None:
+        for name in VCU_MESSAGES:
+            msg = self.enc.encode(name, values)
+            if self.tamper is not None:
+                msg = self.tamper(name, k, msg)
+                if msg is None:
+                    continue
+            self.bus.send(msg)
+            if self.on_sent is not None:
+                self.on_sent(msg)
+
+    def _compute(self, k: int, now: float) -> dict[str, float]:
+        inp = self._inputs(now)
+        t0 = time.perf_counter_ns()
+        out = self.vcu.step(inp)
+        us = (time.perf_counter_ns() - t0) / 1000.0
+        self.compute_us.append(us)
+        self.steps += 1
+        if out.mode == Mode.SAFE_STATE:
+            self.safe_steps += 1
+        v = {f: getattr(out, f) for f in VcuOutputs.__dataclass_fields__}
+        echo = k & 0xFFFF
+        v.update(torque_cmd_step=echo, brake_cmd_step=echo, status_step=echo, vcu_compute_us=us)
+        return v
+
+    def run(self) -> dict[str, Any]:
+        """Serve until the plant says END; returns the VCU report. Raises PeerLost or Stopped."""
+        clock = time.monotonic
+        t0 = clock()
+        last_rx = t0
+        started = False
+        sync_id = self.enc.frame_id(SYNC)
+        try:
+            if self.clock_mode == "lockstep":
+                vtime = 0.0
+                while True:
+                    if self.stop.is_set():
+                        raise Stopped("stop requested")
+                    msg = self.bus.recv(timeout=0.1)
+                    now = clock()
+                    if msg is None:
+                        limit = self.peer_timeout_s if started else self.startup_timeout_s
+                        if now - last_rx > limit:
+                            raise PeerLost(f"plant silent for {now - last_rx:.1f} s")
+                        continue
+                    last_rx = now
+                    name = self.rx.feed(msg, vtime)
+                    if msg.arbitration_id != sync_id or name is None:
+                        continue
+                    sv = self.rx.message_values(SYNC)
+                    if int(sv["run_state"]) == END:
+                        break
+                    k = int(sv["step_counter"])
+                    started = True
+                    if self._last is not None and self._last[0] == k:
+                        values = self._last[1]  # the plant re-sent this step: same answer
+                    else:
+                        vtime = k * self.dt
+                        values = self._compute(k, vtime)
+                        self._last = (k, values)
+                    self._answer(k, values)
+                    vtime = (k + 1) * self.dt  # frames that follow belong to the next step
+            else:
+                k = 0
+                # Run at the plant's period, half a period after its frames (no phase lock).
+                while True:
+                    deadline = t0 + (k + 0.5) * self.dt
+                    _sleep_until(deadline, clock, self.stop)
+                    start = clock()
+                    self.timing.starts_s.append(start)
+                    self.timing.lateness_s.append(start - deadline)
+                    ended = False
+                    while True:
+                        msg = self.bus.recv(timeout=0.0)
+                        if msg is None:
+                            break
+                        last_rx = start
+                        name = self.rx.feed(msg, start)
+                        if name == SYNC:
+                            started = True
+                            if int(self.rx.message_values(SYNC)["run_state"]) == END:
+                                ended = True
+                    if ended:
+                        break
+                    limit = self.peer_timeout_s if started else self.startup_timeout_s
+                    if start - last_rx > limit:
+                        raise PeerLost(f"plant silent for {start - last_rx:.1f} s")
+                    if started:
+                        self._answer(k, self._compute(k, start))
+                    self.timing.busy_s.append(clock() - start)
+                    k += 1
+            self.outcome = "completed"
+        finally:
+            wall = clock() - t0
+        return self.report(wall)
+
+    def report(self, wall_s: float) -> dict[str, Any]:
+        """HIL figures of the VCU side."""
+        c = np.asarray(self.compute_us) if self.compute_us else np.zeros(1)
+        r: dict[str, Any] = {
+            "vcu_steps": self.steps,
+            "vcu_safe_state_steps": self.safe_steps,
+            "vcu_step_median_us": float(np.median(c)),
+            "vcu_step_p99_us": float(np.percentile(c, 99)),
+            "vcu_rx": self.rx.summary(),
+            "vcu_rx_errors": self.rx.stats.total_errors,
+            "vcu_wall_s": wall_s,
+        }
+        if self.clock_mode == "realtime":
+            r.update(self.timing.summary("vcu_task"))
+        return r
