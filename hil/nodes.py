@@ -111,6 +111,7 @@ class PlantNode:
         stop: threading.Event | None = None,
         on_sent: Callable[[can.Message], None] | None = None,
         max_steps: int | None = None,
+        on_step: Callable[[int, StepRecord, VcuOutputs], None] | None = None,
     ) -> None:
         if clock not in CLOCKS:
             raise ValueError(f"clock {clock!r}: expected one of {', '.join(CLOCKS)}")
@@ -129,6 +130,7 @@ class PlantNode:
         self.peer_timeout_s = peer_timeout_s
         self.stop = stop or threading.Event()
         self.on_sent = on_sent
+        self.on_step = on_step
         self.dt = cfg.dt_s
         self.timing = Timing(self.dt)
         self.fallback_steps = 0
@@ -247,9 +249,6 @@ class PlantNode:
         self._last_vcu_rx = time.monotonic()
         clock = time.monotonic
         t0 = clock()
-        pending_cmd: VcuOutputs | None = None
-        pending_out: VcuOutputs = VcuOutputs.safe_state()
-        pending_us = math.nan
         try:
             for k in range(self.n_steps):
                 self.k = k
@@ -280,7 +279,6 @@ class PlantNode:
                         raise PeerLost(
                             f"VCU silent for {start - self._last_vcu_rx:.1f} s (step {k})"
                         )
-                    pending_cmd, pending_out, pending_us = cmd, out, us
                     self.timing.busy_s.append(clock() - start)
                 if cmd is None:
                     self.fallback_steps += 1
@@ -289,11 +287,12 @@ class PlantNode:
                 outs.append(out)
                 comp.append(us)
                 last = rec
+                if self.on_step is not None:
+                    self.on_step(k, rec, out)
             self.outcome = "completed"
         finally:
             self._finish(values if self.k else None)
             wall = clock() - t0
-        _ = (pending_cmd, pending_out, pending_us)
         trace = records_to_trace(recs, outs, comp)
         summary = summarize(trace, self.cfg, self.cfg.cycle(), self.cfg.strategy.name, wall)
         summary.update(self.report(wall, len(recs)))
@@ -357,6 +356,7 @@ class VcuNode:
         stop: threading.Event | None = None,
         on_sent: Callable[[can.Message], None] | None = None,
         tamper: Callable[[str, int, can.Message], can.Message | None] | None = None,
+        on_step: Callable[[int, VcuInputs, VcuOutputs, float], None] | None = None,
     ) -> None:
         if clock not in CLOCKS:
             raise ValueError(f"clock {clock!r}: expected one of {', '.join(CLOCKS)}")
@@ -373,6 +373,7 @@ class VcuNode:
         self.stop = stop or threading.Event()
         self.on_sent = on_sent
         self.tamper = tamper
+        self.on_step = on_step
         self.timing = Timing(self.dt)
         self.steps = 0
         self.safe_steps = 0
@@ -407,6 +408,8 @@ class VcuNode:
         self.steps += 1
         if out.mode == Mode.SAFE_STATE:
             self.safe_steps += 1
+        if self.on_step is not None:
+            self.on_step(k, inp, out, us)
         v = {f: getattr(out, f) for f in VcuOutputs.__dataclass_fields__}
         echo = k & 0xFFFF
         v.update(torque_cmd_step=echo, brake_cmd_step=echo, status_step=echo, vcu_compute_us=us)
