@@ -112,6 +112,7 @@ class PlantNode:
         on_sent: Callable[[can.Message], None] | None = None,
         max_steps: int | None = None,
         on_step: Callable[[int, StepRecord, VcuOutputs], None] | None = None,
+        tamper: Callable[[str, int, can.Message], can.Message | None] | None = None,
     ) -> None:
         if clock not in CLOCKS:
             raise ValueError(f"clock {clock!r}: expected one of {', '.join(CLOCKS)}")
@@ -131,6 +132,7 @@ class PlantNode:
         self.stop = stop or threading.Event()
         self.on_sent = on_sent
         self.on_step = on_step
+        self.tamper = tamper
         self.dt = cfg.dt_s
         self.timing = Timing(self.dt)
         self.fallback_steps = 0
@@ -161,6 +163,10 @@ class PlantNode:
 
     def _send(self, name: str, values: dict[str, float]) -> None:
         msg = self.enc.encode(name, values)
+        if self.tamper is not None:
+            msg = self.tamper(name, self.k, msg)
+            if msg is None:
+                return
         self.bus.send(msg)
         if self.on_sent is not None:
             self.on_sent(msg)

@@ -81,8 +81,17 @@ def simulate(
     strategy: SplitStrategy | None = None,
     progress: bool = False,
     on_step: Callable[[int, StepRecord, VcuOutputs], None] | None = None,
+    quantize: bool = False,
 ) -> SimResult:
-    """Run a whole cycle offline and return the trace and the summary."""
+    """Run a whole cycle offline and return the trace and the summary.
+
+    ``quantize`` passes the VCU's inputs and outputs through their DBC signals (scaling,
+    rounding, clamping): the run then sees exactly what a HIL run over CAN sees."""
+    q = None
+    if quantize:
+        from hil.quantize import DbcQuantizer
+
+        q = DbcQuantizer()
     cycle = cycle or cfg.cycle()
     plant = build_plant(cfg, cycle)
     vcu = build_vcu(cfg, strategy)
@@ -100,9 +109,12 @@ def simulate(
         bar = tqdm(total=plant.n_steps, delay=1.0, unit="step", leave=False)
     for _k in steps:
         sensed: Sensed = plant.sense(state)
+        inp = sensed.inputs if q is None else q.inputs(sensed.inputs)
         t0 = clock()
-        out = vcu.step(sensed.inputs)
+        out = vcu.step(inp)
         compute_ns.append(clock() - t0)
+        if q is not None:
+            out = q.outputs(out)
         state, rec = plant.step(state, sensed, out)
         records.append(rec)
         outputs.append(out)
