@@ -358,3 +358,65 @@ def test_cli_replay_onto_virtual_bus_and_errors(
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and message in err
+
+
+def _record_vcan0(tmp_path: Path, play: list[str] | None, n: int) -> tuple[Path, Path | None]:
+    """Record vcan0 with a Recorder (and candump -L if installed) while ``play`` runs."""
+    import shutil
+
+    from hil.bus import open_bus
+    from hil.cli import main
+
+    candump = shutil.which("candump")
+    dump = tmp_path / "candump.log"
+    with open_bus("vcan0") as rx, Recorder(tmp_path / "rec") as rec:
+        notifier = can.Notifier(rx, [rec])
+        with open(dump, "w") as out:
+            proc = subprocess.Popen([candump, "-L", "vcan0"], stdout=out) if candump else None
+            time.sleep(0.5)
+            if play is None:
+                assert main(["replay", str(tmp_path / "bus.log"), "--bus", "vcan0"]) == 0
+            else:
+                subprocess.run(play, check=True, timeout=60)
+            deadline = time.monotonic() + 10
+            while rec.frames < n and time.monotonic() < deadline:
+                time.sleep(0.05)
+            time.sleep(0.3)
+            if proc is not None:
+                proc.terminate()
+                proc.wait(10)
+        notifier.stop()
+    return rec.path, (dump if candump else None)
+
+
+@pytest.mark.vcan
+def test_replay_onto_vcan0_seen_by_recorder_and_candump(tmp_path: Path) -> None:
+    from hil.bus import socketcan_available
+
+    if not socketcan_available("vcan0"):
+        pytest.skip("needs SocketCAN vcan0 (run inside scripts/vcan-vm)")
+    _log_with_gaps(tmp_path, n=30)  # tmp_path/bus.log, 10 ms apart
+    rec_log, dump = _record_vcan0(tmp_path, None, 30)
+    for path in [rec_log] + ([dump] if dump else []):
+        f = read_frames(path)
+        assert len(f) == 30, path
+        assert [int.from_bytes(f.data[i].tobytes(), "little") for i in range(30)] == list(range(30))
+        # the first frame may leave late by the VM's scheduling jitter (TCG: ~10 ms)
+        assert 0.29 - 0.05 <= f.t_s[-1] - f.t_s[0] <= 0.29 + 0.2
+
+
+@pytest.mark.vcan
+def test_canplayer_plays_our_recording(tmp_path: Path) -> None:
+    import shutil
+
+    from hil.bus import socketcan_available
+
+    canplayer = shutil.which("canplayer")
+    if not socketcan_available("vcan0") or canplayer is None:
+        pytest.skip("needs SocketCAN vcan0 and can-utils (run inside scripts/vcan-vm)")
+    log = _log_with_gaps(tmp_path, n=25)
+    rec_log, _ = _record_vcan0(tmp_path, [canplayer, "-I", str(log)], 25)
+    f = read_frames(rec_log)
+    assert len(f) == 25
+    assert f.can_id.tolist()[:4] == [0x100, 0x101, 0x102, 0x103]
+    assert [int.from_bytes(f.data[i].tobytes(), "little") for i in range(25)] == list(range(25))
