@@ -66,13 +66,14 @@ class Timing:
             return {}
         periods = np.diff(self.starts_s)
         jit = np.abs(periods - self.period_s) * 1e6
-        late = np.asarray(self.lateness_s) * 1e6
-        busy = np.asarray(self.busy_s)
+        n = min(len(self.lateness_s), len(self.busy_s))
+        late = np.asarray(self.lateness_s[:n]) * 1e6
+        busy = np.asarray(self.busy_s[:n])
         return {
             f"{prefix}_period_jitter_median_us": float(np.median(jit)),
             f"{prefix}_period_jitter_p99_us": float(np.percentile(jit, 99)),
             f"{prefix}_period_jitter_max_us": float(jit.max()),
-            f"{prefix}_start_lateness_p99_us": float(np.percentile(late, 99)),
+            f"{prefix}_start_lateness_p99_us": float(np.percentile(late, 99)) if n else 0.0,
             f"{prefix}_deadline_misses": int(
                 np.count_nonzero(late + busy * 1e6 > self.period_s * 1e6)
             ),

@@ -37,7 +37,9 @@ class DbcQuantizer:
         """The inputs as the VCU decodes them from the plant's frames."""
         v = dict(self._pad)
         v.update({f: getattr(inp, f) for f in self._in_fields})
-        return fill_dataclass(VcuInputs, self._round_trip(self._in, v), inputs_valid=inp.inputs_valid)
+        return fill_dataclass(
+            VcuInputs, self._round_trip(self._in, v), inputs_valid=inp.inputs_valid
+        )
 
     def outputs(self, out: VcuOutputs) -> VcuOutputs:
         """The commands as the plant decodes them from the VCU's frames."""

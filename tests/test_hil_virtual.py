@@ -1,0 +1,250 @@
+"""HIL over python-can's virtual bus (always runs): the CAN path is exact, the safe state works,
+bad frames are counted, a dead peer is noticed, signals stop the run cleanly."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import can
+import numpy as np
+import pandas as pd
+import pytest
+
+from hil.bus import open_bus
+from hil.nodes import PeerLost, PlantNode, VcuNode
+from hil.offline import energy_terms_kwh, simulate
+from tests.sims import base_config
+from vcu_sim.interface import Mode
+
+_ids = itertools.count()
+
+
+def run_pair(cfg, *, plant_kw=None, vcu_kw=None, max_steps=None, clock="lockstep"):
+    """VCU in a thread, plant in this thread, on a fresh virtual channel."""
+    ch = f"virtual:test{next(_ids)}-{time.monotonic_ns()}"
+    vbus, pbus = open_bus(ch), open_bus(ch)
+    vcu = VcuNode(cfg, vbus, clock=clock, **(vcu_kw or {}))
+    rep: dict = {}
+
+    def serve() -> None:
+        try:
+            rep.update(vcu.run())
+        except PeerLost as exc:
+            rep["error"] = str(exc)
+
+    t = threading.Thread(target=serve, daemon=True)
+    t.start()
+    plant = PlantNode(cfg, pbus, clock=clock, max_steps=max_steps, **(plant_kw or {}))
+    try:
+        trace, summary = plant.run()
+    finally:
+        t.join(timeout=20)
+        vbus.shutdown()
+        pbus.shutdown()
+    return trace, summary, rep, plant
+
+
+@pytest.fixture(scope="module")
+def nedc_hil():
+    return run_pair(base_config("nedc"))
+
+
+def test_lockstep_equals_dbc_quantised_offline_exactly(nedc_hil) -> None:
+    trace, summary, rep, _ = nedc_hil
+    ref = simulate(base_config("nedc"), quantize=True).trace
+    assert len(trace) == len(ref) == 11790
+    for col in ref.columns:
+        if col == "vcu_compute_us":
+            continue
+        np.testing.assert_array_equal(trace[col].to_numpy(), ref[col].to_numpy(), err_msg=col)
+    assert summary["plant_fallback_steps"] == 0 and rep["vcu_safe_state_steps"] == 0
+    assert summary["plant_rx_errors"] == 0 and rep["vcu_rx_errors"] == 0
+
+
+def test_lockstep_energy_within_0_1_pct_of_offline(nedc_hil) -> None:
+    trace, summary, _, _ = nedc_hil
+    off = simulate(base_config("nedc"))
+    e_h, e_o = energy_terms_kwh(trace, 0.1), energy_terms_kwh(off.trace, 0.1)
+    assert e_h["battery"] == pytest.approx(e_o["battery"], rel=1e-3)
+    assert e_h["motor_loss"] == pytest.approx(e_o["motor_loss"], rel=1e-3)
+    assert summary["soc_end"] == pytest.approx(off.summary["soc_end"], abs=1e-4)
+    # Against the unquantised run, torques differ by the signals' resolution (pedal 1e-4 x
+    # available torque ~ 0.02 Nm, command 0.01 Nm) except at the few steps where a quantised
+    # input flips a threshold (regen below 5 km/h) or the optimiser's flat optimum: count them.
+    for col, res, outliers in (
+        ("em1_torque_nm", 0.03, 5),
+        ("em2_torque_nm", 0.03, 5),
+        ("alpha", 2e-4, 5),
+    ):
+        d = np.abs(trace[col] - off.trace[col]).to_numpy()
+        assert np.mean(d <= res) > 0.99, col
+        assert np.count_nonzero(d > 100 * res) <= outliers, col
+
+
+def _corrupt_crc(steps):
+    def tamper(name, k, msg):
+        if name == "VCU_TorqueCmd" and k in steps:
+            data = bytearray(msg.data)
+            data[0] ^= 0xFF
+            return can.Message(arbitration_id=msg.arbitration_id, data=data, is_extended_id=False)
+        return msg
+
+    return tamper
+
+
+def _check_fallback(trace: pd.DataFrame, steps: range, cfg) -> None:
+    bad = trace.iloc[list(steps)]
+    assert (bad["mode"] == int(Mode.SAFE_STATE)).all()
+    assert (bad["em1_torque_nm"] == 0).all() and (bad["em2_torque_nm"] == 0).all()
+    g = cfg.plant.brakes.max_brake_torque_nm
+    total = bad["hyd_brake_front_nm"] + bad["hyd_brake_rear_nm"]
+    np.testing.assert_allclose(total, bad["brake_cmd"] * g, rtol=1e-9, atol=1e-9)
+    assert bad["brake_fallback"].all()
+
+
+def test_bad_crc_makes_plant_brake_safely_and_recover() -> None:
+    cfg = base_config("nedc")
+    steps = range(110, 130)  # accelerating at ~11-13 s
+    trace, s, _, _ = run_pair(cfg, vcu_kw={"tamper": _corrupt_crc(set(steps))}, max_steps=300)
+    _check_fallback(trace, steps, cfg)
+    # The first good frame after a short corruption shows a counter jump (one more invalid step);
+    # after more than the timeout (5 cycles) the receiver resynchronises on it instead.
+    assert s["plant_fallback_steps"] == len(steps)
+    assert (trace["mode"].iloc[135:300] != int(Mode.SAFE_STATE)).all()
+    assert s["plant_rx_errors"] >= len(steps)
+
+
+def test_stuck_counter_is_refused_then_recovers() -> None:
+    cfg = base_config("nedc")
+    steps = set(range(150, 160))
+
+    def tamper(name, k, msg):
+        if name == "VCU_BrakeCmd" and k in steps:
+            data = bytearray(msg.data)
+            data[1] = (data[1] & 0xF0) | 0x5  # counter stuck at 5, CRC made valid again
+            from hil.codec import e2e_crc
+
+            data[0] = e2e_crc(msg.arbitration_id, bytes(data))
+            return can.Message(arbitration_id=msg.arbitration_id, data=data, is_extended_id=False)
+        return msg
+
+    trace, s, _, _ = run_pair(cfg, vcu_kw={"tamper": tamper}, max_steps=300)
+    assert s["plant_fallback_steps"] >= len(steps) - 1
+    assert (trace["mode"].iloc[170:300] != int(Mode.SAFE_STATE)).all()
+
+
+def test_late_commands_time_out_into_safe_state() -> None:
+    cfg = base_config("nedc")
+    steps = set(range(200, 205))
+
+    def drop(name, k, msg):
+        return None if (name == "VCU_TorqueCmd" and k in steps) else msg
+
+    trace, s, _, _ = run_pair(cfg, vcu_kw={"tamper": drop}, plant_kw={"command_timeout_s": 0.2},
+                              max_steps=260)  # fmt: skip
+    assert s["plant_late_commands"] == len(steps)
+    _check_fallback(trace, range(200, 205), cfg)
+
+
+def test_vcu_goes_safe_when_plant_frames_go_stale() -> None:
+    cfg = base_config("nedc")
+    steps = set(range(120, 140))
+
+    def drop_bms(name, k, msg):
+        return None if (name == "BMS_Status" and k in steps) else msg
+
+    trace, s, rep, _ = run_pair(cfg, plant_kw={"tamper": drop_bms}, max_steps=300)
+    # Stale after 5 cycle times (GenMsgCycleTime 100 ms, timeout 5 cycles): safe from ~125.
+    safe = np.flatnonzero(trace["mode"].to_numpy() == int(Mode.SAFE_STATE))
+    assert rep["vcu_safe_state_steps"] == len(safe) >= 10
+    assert safe.min() >= 120 and safe.max() < 141
+    assert (trace["mode"].iloc[145:300] != int(Mode.SAFE_STATE)).all()
+
+
+def test_unknown_and_short_frames_are_counted_not_fatal() -> None:
+    cfg = base_config("nedc")
+    ch = f"virtual:junk{time.monotonic_ns()}"
+    stop = threading.Event()
+
+    def junk() -> None:
+        bus = open_bus(ch)
+        i = 0
+        while not stop.is_set():
+            bus.send(can.Message(arbitration_id=0x7FF, data=[1, 2, 3], is_extended_id=False))
+            bus.send(can.Message(arbitration_id=0x180, data=[1, 2], is_extended_id=False))  # short
+            bus.send(can.Message(arbitration_id=0x110, data=[0] * 3, is_extended_id=False))
+            i += 1
+            time.sleep(0.002)
+        bus.shutdown()
+
+    vbus, pbus = open_bus(ch), open_bus(ch)
+    jt = threading.Thread(target=junk, daemon=True)
+    jt.start()
+    vcu = VcuNode(cfg, vbus)
+    vt = threading.Thread(target=vcu.run, daemon=True)
+    vt.start()
+    plant = PlantNode(cfg, pbus, max_steps=200)
+    trace, s = plant.run()
+    stop.set()
+    vt.join(10)
+    jt.join(5)
+    vbus.shutdown()
+    pbus.shutdown()
+    assert len(trace) == 200
+    assert plant.rx.stats.wrong_length > 0 and vcu.rx.stats.unknown_id > 0
+    assert vcu.rx.stats.wrong_length > 0
+    ref = simulate(cfg, quantize=True).trace.iloc[:200]
+    np.testing.assert_array_equal(trace["em1_torque_nm"], ref["em1_torque_nm"])
+
+
+def test_plant_notices_a_dead_vcu() -> None:
+    cfg = base_config("nedc")
+    vstop = threading.Event()
+
+    def die(name, k, msg):
+        if k >= 100:
+            vstop.set()
+            return None
+        return msg
+
+    with pytest.raises(PeerLost, match="VCU silent"):
+        run_pair(cfg, vcu_kw={"tamper": die, "stop": vstop},
+                 plant_kw={"command_timeout_s": 0.2, "peer_timeout_s": 1.0}, max_steps=400)  # fmt: skip
+
+
+def test_realtime_clock_reports_jitter() -> None:
+    cfg = base_config("nedc")
+    trace, s, rep, _ = run_pair(cfg, clock="realtime", max_steps=40)
+    assert len(trace) == 40
+    for key in ("plant_frame_period_jitter_median_us", "plant_frame_period_jitter_p99_us",
+                "plant_frame_period_jitter_max_us", "plant_frame_deadline_misses"):  # fmt: skip
+        assert key in s and s[key] >= 0
+    for key in ("vcu_task_period_jitter_median_us", "vcu_task_deadline_misses"):
+        assert key in rep
+    assert s["plant_frame_period_jitter_median_us"] < 20_000  # well under a 100 ms period
+    assert s["hil_wall_s"] == pytest.approx(40 * 0.1, abs=0.5)
+
+
+def test_hil_run_cli_sigterm_stops_cleanly(tmp_path) -> None:
+    p = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "--bus", "virtual:sig", "--cycle", "wltc",
+                          "--clock", "realtime", "--out", str(tmp_path)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    deadline = time.time() + 60
+    while not (tmp_path / "run.json").exists() and time.time() < deadline:
+        time.sleep(0.2)
+    time.sleep(2.0)
+    p.send_signal(signal.SIGTERM)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode != 0
+    assert "stopped by SIGTERM" in out
+    assert "Traceback" not in err
+    info = json.loads((tmp_path / "run.json").read_text())
+    assert info["status"] == "interrupted"
+    frames = list(can.LogReader(str(tmp_path / "bus.log")))
+    assert len(frames) > 10
