@@ -179,7 +179,7 @@ class Recorder(can.Listener):
         if not msg.timestamp:
             msg = copy.copy(msg)
             msg.timestamp = time.time()
-        with self._lock:
+        with _signals_deferred(), self._lock:
             if self._stopped:
                 return
             for _, writer, _ in self._writers:
@@ -197,7 +197,7 @@ class Recorder(can.Listener):
 
     def flush(self) -> None:
         """Hand every frame received so far to the OS (readable by others, survives a kill)."""
-        with self._lock:
+        with _signals_deferred(), self._lock:
             if not self._stopped:
                 self._flush_locked()
 
@@ -225,7 +225,7 @@ class Recorder(can.Listener):
 
     def stop(self) -> None:
         """Flush, finish the file(s) (BLF header, MF4 save) and close. Idempotent."""
-        with self._lock:
+        with _signals_deferred(), self._lock:
             if self._stopped:
                 return
             self._stopped = True
@@ -284,19 +284,55 @@ class RunInterrupted(Exception):  # noqa: N818 - it is the run's state, not a pr
         self.reason = reason
 
 
+class _SignalState(threading.local):
+    depth = 0
+    pending: int | None = None
+
+
+_SIGNALS = _SignalState()
+
+
+def _raise_for(signum: int) -> None:
+    if signum == signal.SIGINT:
+        raise KeyboardInterrupt
+    raise RunInterrupted(signal.Signals(signum).name)
+
+
+@contextlib.contextmanager
+def _signals_deferred() -> Iterator[None]:
+    """Hold the signals of :func:`terminate_as_interrupt` until a frame is completely written.
+
+    A signal raising in the middle of a writer call could leave half a record in its buffer;
+    the handler only notes the signal while this is active, and it is raised on the way out.
+    """
+    state = _SIGNALS
+    state.depth += 1
+    try:
+        yield
+    finally:
+        state.depth -= 1
+        if state.depth == 0 and state.pending is not None:
+            signum, state.pending = state.pending, None
+            _raise_for(signum)
+
+
 @contextlib.contextmanager
 def terminate_as_interrupt(*signals: int) -> Iterator[None]:
     """While active (main thread), SIGTERM (and ``signals``) raise :class:`RunInterrupted`.
 
-    SIGINT keeps raising KeyboardInterrupt, which :class:`RunInfo` records as "SIGINT".
+    SIGINT raises KeyboardInterrupt, which :class:`RunInfo` records as "SIGINT". Both wait
+    until a Recorder running in this thread has finished writing the current frame.
     """
-    wanted = signals or (signal.SIGTERM,)
+    wanted = set(signals or (signal.SIGTERM,)) | {signal.SIGINT}
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def handler(signum: int, frame: FrameType | None) -> None:
-        raise RunInterrupted(signal.Signals(signum).name)
+        if _SIGNALS.depth:
+            _SIGNALS.pending = signum
+            return
+        _raise_for(signum)
 
     previous = {s: signal.signal(s, handler) for s in wanted}
     try:

@@ -231,6 +231,26 @@ def test_terminate_as_interrupt_restores_the_handler() -> None:
     assert signal.getsignal(signal.SIGTERM) is before
 
 
+def test_signals_wait_for_the_frame_being_written(tmp_path: Path) -> None:
+    from hil.recording import _signals_deferred
+
+    rec = Recorder(tmp_path)
+    reached = []
+    with pytest.raises(RunInterrupted), terminate_as_interrupt():
+        with _signals_deferred():  # as inside Recorder.on_message_received
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.2)
+            rec(_frame(1))  # nested deferral: still held
+            reached.append("end of critical section")
+        reached.append("after it")  # not reached: raised on leaving the deferral
+    assert reached == ["end of critical section"]
+    with pytest.raises(KeyboardInterrupt), terminate_as_interrupt():
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(1)
+    rec.stop()
+    assert len(read_frames(rec.path)) == 1
+
+
 def test_new_run_dir_is_unique_and_named(tmp_path: Path) -> None:
     dirs = [new_run_dir(tmp_path / "rec", "hil-nedc") for _ in range(5)]
     assert len(set(dirs)) == 5 and all(d.is_dir() for d in dirs)
