@@ -442,7 +442,16 @@ class RunInfo:
         )
 
     def write(self) -> None:
-        """Write run.json atomically (tmp file, fsync, rename)."""
+        """Write run.json atomically (tmp file, fsync, rename).
+
+        The start fields (versions, DBC hash, start time) are filled on the first write, and the
+        end time when ``status`` is set to an end state, so setting fields directly and calling
+        ``write()`` gives the same document as :meth:`start` / :meth:`complete` / :meth:`interrupt`.
+        """
+        if self.started is None:
+            self._fill_start()
+        if self.status in ("completed", "interrupted") and self.ended is None:
+            self.ended = _now_iso()
         text = json.dumps(self.to_dict(), indent=2, allow_nan=False) + "\n"
         tmp = self.path.with_name(f".{RUN_JSON}.{os.getpid()}.tmp")
         try:
@@ -457,13 +466,17 @@ class RunInfo:
 
     def start(self) -> RunInfo:
         """Record the start: versions, DBC hash, start time, ``status: running``."""
+        self._fill_start()
+        self.status = "running"
+        self.reason = None
+        self.ended = None
+        self.write()
+        return self
+
+    def _fill_start(self) -> None:
         self.dbc_sha256 = _sha256(self.dbc_path)
         self.versions = package_versions()
         self.started = _now_iso()
-        self.status = "running"
-        self.reason = None
-        self.write()
-        return self
 
     def complete(self, summary: Mapping[str, Any] | None = None) -> None:
         """The run finished: ``status: completed`` with its summary."""

@@ -440,3 +440,16 @@ def test_canplayer_plays_our_recording(tmp_path: Path) -> None:
     assert len(f) == 25
     assert f.can_id.tolist()[:4] == [0x100, 0x101, 0x102, 0x103]
     assert [int.from_bytes(f.data[i].tobytes(), "little") for i in range(25)] == list(range(25))
+
+
+def test_run_info_written_field_by_field_is_complete(tmp_path: Path) -> None:
+    info = RunInfo(tmp_path, cycle="nedc")
+    info.status = "running"
+    info.write()
+    doc = read_run_info(tmp_path)
+    assert doc["started"] and len(doc["dbc_sha256"]) == 64 and doc["versions"]["numpy"]
+    assert doc["ended"] is None
+    info.status, info.reason = "interrupted", "peer died: no answer for 2.0 s"
+    info.write()
+    doc = read_run_info(tmp_path)
+    assert doc["ended"] >= doc["started"] and doc["reason"].startswith("peer died")
