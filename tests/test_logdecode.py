@@ -40,7 +40,9 @@ def _e2e_frame(name: str, values: dict[str, float], counter: int, t: float) -> c
     """A frame encoded by cantools itself, then the counter and CRC of the architecture."""
     msg = DB.get_message_by_name(name)
     low = name.lower()
-    full = dict(values, **{f"{low}_crc": 0, f"{low}_counter": counter % 16})
+    # signals a test does not care about (the DBC may grow) get their range's low end
+    full = {s.name: min(max(0, s.minimum or 0), s.maximum or 0) for s in msg.signals}
+    full.update(values, **{f"{low}_crc": 0, f"{low}_counter": counter % 16})
     data = bytearray(msg.encode(full, scaling=True, strict=True))
     data[0] = e2e_crc(msg.frame_id, bytes(data))
     return can.Message(
