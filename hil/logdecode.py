@@ -352,7 +352,11 @@ _FLAG16 = np.uint64(0xFF00FF00FF00FF00)
 
 
 def _parse_lines(
-    a: np.ndarray, s: np.ndarray, lay: tuple[int, ...], channels: list[str]
+    a: np.ndarray,
+    s: np.ndarray,
+    lay: tuple[int, ...],
+    channels: list[str],
+    step: int | None = None,
 ) -> tuple[np.ndarray, ...] | None:
     """Parse the lines starting at ``s`` that should have layout ``lay``, block by block.
 
@@ -376,11 +380,12 @@ def _parse_lines(
     data = np.zeros((n, 8), np.uint8)
     chan = np.empty(n, np.uint16)
     nbytes = nhex // 2
-    step = 0
-    if n > 1:
-        d = np.diff(s)
-        if d[0] >= length and (d == d[0]).all():
-            step = int(d[0])
+    if step is None:  # evenly spaced lines are read through a strided view, not gathered
+        step = 0
+        if n > 1:
+            d = np.diff(s)
+            if d[0] >= length and (d == d[0]).all():
+                step = int(d[0])
     cols = np.arange(length)
     delims = [(0, 40), (p1r - 1, 41), (dr, 46), (p1r, 32), (p2r, 32), (hr, 35)]
     if has_dir:
@@ -532,7 +537,8 @@ def parse_candump(buf: bytes | bytearray | memoryview) -> Frames:
         has = ends > starts
         ends -= has & (a[np.maximum(ends - 1, 0)] == 13)  # CRLF
     line_len = ends - starts
-    rows = np.flatnonzero(line_len > 0)  # blank lines are skipped silently
+    # blank lines are skipped silently
+    rows = np.arange(nlines) if regular else np.flatnonzero(line_len > 0)
 
     groups: list[_Group] = []
     leftover: list[np.ndarray] = []
@@ -556,7 +562,9 @@ def parse_candump(buf: bytes | bytearray | memoryview) -> Frames:
     for ln, grows in by_len:
         s = starts[grows]
         lay = _line_layout(bytes(a[s[0] : s[0] + ln]))
-        res = None if lay is None else _parse_lines(a, s, lay, channels)
+        res = None
+        if lay is not None:
+            res = _parse_lines(a, s, lay, channels, step=length + 1 if regular else None)
         if res is None:
             leftover.append(grows)
             continue
@@ -589,10 +597,11 @@ def parse_candump(buf: bytes | bytearray | memoryview) -> Frames:
     # the good rows of every group, back in file order
     if groups:
         sel = [g.ok for g in groups]
-        cat_rows = np.concatenate([g.rows[k] for g, k in zip(groups, sel, strict=True)])
         if len(groups) == 1 and sel[0].all():
             order = None
+            cat_rows = groups[0].rows
         else:
+            cat_rows = np.concatenate([g.rows[k] for g, k in zip(groups, sel, strict=True)])
             order = np.argsort(cat_rows, kind="stable")
             cat_rows = cat_rows[order]
 
