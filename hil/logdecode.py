@@ -34,6 +34,7 @@ __all__ = [
     "crc8_j1850_rows",
     "decode_frames",
     "decode_log",
+    "parse_candump",
     "read_frames",
 ]
 
