@@ -25,6 +25,7 @@ from hil.config import RunConfig
 from hil.offline import build_plant, build_vcu, records_to_trace, summarize
 from plant.model import StepRecord
 from vcu_sim.interface import Mode, VcuInputs, VcuOutputs
+from vcu_sim.strategies import warm_up
 
 log = logging.getLogger(__name__)
 
@@ -107,7 +108,7 @@ class PlantNode:
         *,
         clock: str = "lockstep",
         command_timeout_s: float = 1.0,
-        startup_timeout_s: float = 30.0,
+        startup_timeout_s: float = 120.0,
         peer_timeout_s: float = 5.0,
         stop: threading.Event | None = None,
         on_sent: Callable[[can.Message], None] | None = None,
@@ -124,6 +125,8 @@ class PlantNode:
         self.enc = Encoder(self.db)
         self.rx = Receiver(self.db, messages=VCU_MESSAGES)
         self.plant = build_plant(cfg)
+        s0 = self.plant.initial_state(cfg.soc0)  # compile the plant's kernels before step 0
+        self.plant.step(s0, self.plant.sense(s0), None)
         self.n_steps = (
             self.plant.n_steps if max_steps is None else min(max_steps, self.plant.n_steps)
         )
@@ -373,6 +376,7 @@ class VcuNode:
         self.db = load_dbc()
         self.enc = Encoder(self.db)
         self.rx = Receiver(self.db, messages=(*PLANT_MESSAGES, SYNC))
+        warm_up(cfg.plant.motor.efficiency_map)  # compile before the first frame, not during it
         self.vcu = build_vcu(cfg)
         self.dt = cfg.dt_s
         self.peer_timeout_s = peer_timeout_s

@@ -219,6 +219,19 @@ class Table(SplitStrategy):
         return float(a)
 
 
+def warm_up(emap: EfficiencyMap) -> None:
+    """Compile (or load from numba's cache) every split kernel without touching any strategy's
+    random stream: a VCU process calls this before it starts answering frames."""
+    m = (emap.speed_rpm, emap.torque_nm, emap.efficiency)
+    k.fitness(*m, 1000.0, 1000.0, 50.0, 0.3)
+    k.exhaustive(*m, 1000.0, 1000.0, 50.0, 0.0, 0.5, 0.1)
+    coef = np.array([0.9, 0.4, 1.2, 1.5, 3.0, -0.25, 0.25])
+    e = np.empty(0)
+    k.swarm(*m, 1000.0, 1000.0, 50.0, 0.0, 0.5, True, True, coef, 2, 2, np.full(12, 0.5), e, e)
+    axis = np.array([0.0, 1000.0])
+    k.table_lookup(*m, axis, axis, np.zeros((2, 2)), 500.0, 500.0, 50.0, 0.0, 0.5)
+
+
 def make_strategy(
     params: StrategyParams, emap: EfficiencyMap, envelope: TorqueEnvelope
 ) -> SplitStrategy:
