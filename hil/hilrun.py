@@ -12,7 +12,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 import pandas as pd
@@ -23,6 +23,9 @@ from hil.config import RunConfig
 from hil.errors import HilError
 from hil.nodes import PeerLost, PlantNode, Stopped, VcuNode
 from hil.recording import Recorder, RunInfo
+
+if TYPE_CHECKING:
+    from hil.rerun_hil import HilRerun
 
 log = logging.getLogger(__name__)
 
@@ -93,14 +96,19 @@ def save_plant_result(out: Path, trace: pd.DataFrame, summary: dict[str, Any]) -
 
 
 def run_plant(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path, *, record: str | None = None,
-              stop: threading.Event | None = None, **kw: Any) -> tuple[int, dict[str, Any]]:  # fmt: skip
-    """The plant side alone on a bus; writes the trace and summary; returns (exit code, summary)."""
+              stop: threading.Event | None = None, rerun: HilRerun | None = None,
+              **kw: Any) -> tuple[int, dict[str, Any]]:  # fmt: skip
+    """The plant side alone on a bus; writes the trace and summary; returns (exit code, summary).
+    With ``rerun``, its steps are logged live (costs in the summary, ``rerun_plant_*``)."""
+    from hil.rerun_hil import attach
+
     bus = open_bus(bus_spec, receive_own_messages=False)
     recorder = Recorder(out, record) if record else None
     info = _run_info(cfg, out, clock, bus_spec, recorder)
     info.status = "running"
     info.write()
     node = PlantNode(cfg, bus, clock=clock, stop=stop, on_sent=None, **kw)
+    live = attach(node, rerun)
     notifier = None
     code, summary = EXIT_OK, {}
     try:
@@ -108,6 +116,8 @@ def run_plant(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path, *, recor
             notifier = _record_all(bus_spec, recorder)
         try:
             trace, summary = node.run()
+            if live is not None:
+                summary.update(live.close())
             save_plant_result(out, trace, summary)
             info.status, info.summary = "completed", summary
         except PeerLost as exc:
@@ -117,6 +127,8 @@ def run_plant(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path, *, recor
             code, info.status, info.reason = EXIT_INTERRUPTED, "interrupted", "stopped"
             print(f"plant: stopped at step {node.k}", file=sys.stderr)
     finally:
+        if live is not None:
+            live.close()
         if notifier is not None:
             notifier.stop()
         if recorder is not None:
@@ -141,12 +153,17 @@ def _record_all(bus_spec: BusSpec, recorder: Recorder) -> can.Notifier:
 
 
 def run_vcu(cfg: RunConfig, bus_spec: BusSpec, clock: str, *, stop: threading.Event | None = None,
-            **kw: Any) -> tuple[int, dict[str, Any]]:  # fmt: skip
-    """The VCU side alone on a bus until the plant says the run is over."""
+            rerun: HilRerun | None = None, **kw: Any) -> tuple[int, dict[str, Any]]:  # fmt: skip
+    """The VCU side alone on a bus until the plant says the run is over. With ``rerun``, its
+    steps are logged live (costs in the report, ``rerun_vcu_*``)."""
+    from hil.rerun_hil import attach
+
     bus = open_bus(bus_spec)
     node = VcuNode(cfg, bus, clock=clock, stop=stop, **kw)
+    live = attach(node, rerun)
     try:
-        return EXIT_OK, node.run()
+        rep = node.run()
+        return EXIT_OK, ({**rep, **live.close()} if live is not None else rep)
     except PeerLost as exc:
         print(f"vcu: {exc}; commanding zero torque and stopping", file=sys.stderr)
         return EXIT_PEER_LOST, node.report(0.0)
@@ -154,22 +171,25 @@ def run_vcu(cfg: RunConfig, bus_spec: BusSpec, clock: str, *, stop: threading.Ev
         print(f"vcu: stopped after {node.steps} steps", file=sys.stderr)
         return EXIT_INTERRUPTED, node.report(0.0)
     finally:
+        if live is not None:
+            live.close()
         bus.shutdown()
 
 
 def run_threads(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path, *, record: str | None = "log",
-                stop: threading.Event | None = None) -> tuple[int, dict[str, Any]]:  # fmt: skip
+                stop: threading.Event | None = None,
+                rerun: HilRerun | None = None) -> tuple[int, dict[str, Any]]:  # fmt: skip
     """Both sides as threads of this process (python-can ``virtual`` bus)."""
     stop = stop or threading.Event()
     vcu_result: dict[str, Any] = {}
 
     def vcu_thread() -> None:
-        code, rep = run_vcu(cfg, bus_spec, clock, stop=stop)
+        code, rep = run_vcu(cfg, bus_spec, clock, stop=stop, rerun=rerun)
         vcu_result.update(rep, vcu_exit=code)
 
     t = threading.Thread(target=vcu_thread, name="vcu", daemon=True)
     t.start()
-    code, summary = run_plant(cfg, bus_spec, clock, out, record=record, stop=stop)
+    code, summary = run_plant(cfg, bus_spec, clock, out, record=record, stop=stop, rerun=rerun)
     if code != EXIT_OK:
         stop.set()
     t.join(timeout=10)
@@ -180,7 +200,8 @@ def run_threads(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path, *, rec
 
 
 def run_processes(argv_common: list[str], bus_spec: BusSpec, clock: str, out: Path, *,
-                  record: str | None, stop: threading.Event) -> tuple[int, dict[str, Any]]:  # fmt: skip
+                  record: str | None, stop: threading.Event,
+                  rerun: HilRerun | None = None) -> tuple[int, dict[str, Any]]:  # fmt: skip
     """Plant and VCU as two OS processes (``hil plant`` / ``hil vcu``); waits for both.
 
     If one side exits with a fault, the other notices through its own timeout; if the user
@@ -188,9 +209,11 @@ def run_processes(argv_common: list[str], bus_spec: BusSpec, clock: str, out: Pa
     bus = f"{bus_spec.interface}:{bus_spec.channel}"
     base = [sys.executable, "-m", "hil.cli"]
     vcu_out = out / "vcu.json"
+    rr_argv = {s: rerun.child_argv(s) if rerun is not None else [] for s in ("plant", "vcu")}
     vcu = subprocess.Popen([*base, "vcu", "--bus", bus, "--clock", clock, "--report", str(vcu_out),
-                            *argv_common])  # fmt: skip
-    plant_cmd = [*base, "plant", "--bus", bus, "--clock", clock, "--out", str(out), *argv_common]
+                            *argv_common, *rr_argv["vcu"]])  # fmt: skip
+    plant_cmd = [*base, "plant", "--bus", bus, "--clock", clock, "--out", str(out), *argv_common,
+                 *rr_argv["plant"]]  # fmt: skip
     if record:
         plant_cmd += ["--record", record]
     plant = subprocess.Popen(plant_cmd)

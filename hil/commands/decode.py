@@ -8,6 +8,7 @@ from pathlib import Path
 from hil.codec import load_dbc
 from hil.errors import HilError
 from hil.logdecode import CANDUMP_SUFFIX, READER_SUFFIXES, DecodedLog, decode_frames, read_frames
+from hil.rerun_hil import add_hil_rerun_arguments, save_decoded
 
 OUT_SUFFIXES = (".parquet", ".csv")
 
@@ -32,6 +33,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="put every signal on one time grid of S seconds (last-value hold)",
     )
     parser.add_argument("--no-e2e", action="store_true", help="skip the CRC/counter check")
+    add_hil_rerun_arguments(parser, default_save="LOG with .rrd for its suffix; the HIL run's "
+                            "recording id when its summary.json is beside LOG")  # fmt: skip
     parser.set_defaults(func=run)
 
 
@@ -47,6 +50,8 @@ def run(args: argparse.Namespace) -> int:
     decoded = decode_frames(frames, db, check_e2e=not args.no_e2e)
     for line in summary_lines(args.log, decoded):
         print(line)
+    if args.rerun.enabled:
+        print(save_decoded(args.log, decoded, args.rerun, args.rerun_recording_id, db))
     if out is not None:
         table = decoded.to_wide(args.resample)
         try:

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from hil.commands._common import add_config_arguments, config_from_args, format_summary, run_dir
+from hil.rerun_hil import add_hil_rerun_arguments, side_rerun
 
 
 def add_bus_arguments(p: argparse.ArgumentParser, *, default_bus: str | None = None) -> None:
@@ -28,6 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="lock-step: wait this long for the VCU's answer, then brake safely")  # fmt: skip
     p.add_argument("--peer-timeout", type=float, default=5.0, metavar="S",
                    help="stop with an error when the VCU is silent this long")  # fmt: skip
+    add_hil_rerun_arguments(p, default_save="<out>/plant.rrd")
     p.set_defaults(func=run)
 
 
@@ -46,7 +48,9 @@ def run(args: argparse.Namespace) -> int:
     with StopOnSignal() as sig:
         code, summary = run_plant(cfg, spec, args.clock, out, record=args.record, stop=sig.event,
                                   command_timeout_s=args.command_timeout,
-                                  peer_timeout_s=args.peer_timeout)  # fmt: skip
+                                  peer_timeout_s=args.peer_timeout,
+                                  rerun=side_rerun("plant", args.rerun, args.rerun_recording_id,
+                                                   out / "plant.rrd"))  # fmt: skip
     if sig.reason:
         print(f"plant: stopped by {sig.reason}")
     if summary:

@@ -13,6 +13,7 @@ from hil.commands._common import (
     run_dir,
 )
 from hil.commands.plant import add_bus_arguments
+from hil.rerun_hil import add_hil_rerun_arguments, run_rerun
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -25,6 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--record", default="log", metavar="FMT",
                    help="bus log format: log (candump, default), asc, blf, csv, trc, mf4, or none")  # fmt: skip
     p.add_argument("--threads", action="store_true", help="both sides in this process (any bus)")
+    add_hil_rerun_arguments(p, default_save="<run folder>/plant.rrd and vcu.rrd, one recording")
     p.set_defaults(func=run)
 
 
@@ -44,12 +46,14 @@ def run(args: argparse.Namespace) -> int:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
     in_process = args.threads or spec.interface == "virtual"
+    rerun = run_rerun(args.rerun, args.rerun_recording_id, out)
     with StopOnSignal() as sig:
         if in_process:
-            code, s = run_threads(cfg, spec, args.clock, out, record=record, stop=sig.event)
+            code, s = run_threads(cfg, spec, args.clock, out, record=record, stop=sig.event,
+                                  rerun=rerun)  # fmt: skip
         else:
             code, s = run_processes(
-                config_argv(args), spec, args.clock, out, record=record, stop=sig.event
+                config_argv(args), spec, args.clock, out, record=record, stop=sig.event, rerun=rerun
             )
     if sig.reason:
         print(f"hil run: stopped by {sig.reason}")
@@ -66,5 +70,7 @@ def run(args: argparse.Namespace) -> int:
             if key in s:
                 v = s[key]
                 print(f"  {key:<42} {v:.4g}" if isinstance(v, float) else f"  {key:<42} {v}")
+    if rerun is not None:
+        print(f"  rerun: recording {rerun.recording_id} -> {rerun.describe()}")
     print(f"  output: {out}")
     return code

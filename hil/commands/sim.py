@@ -14,6 +14,7 @@ from hil.commands._common import (
     write_json,
 )
 from hil.offline import SimResult, simulate, single_config
+from hil.rerun_hil import add_hil_rerun_arguments, resolve_save
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -24,12 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--trace-format", choices=("parquet", "csv"), default="parquet")
     p.add_argument("--no-compare", action="store_true", help="skip the single-motor reference run")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    try:
-        from hil.rerun_log import add_rerun_arguments
-    except ImportError:
-        pass
-    else:
-        add_rerun_arguments(p)
+    add_hil_rerun_arguments(p, default_save="<out>/run.rrd")
     p.set_defaults(func=run)
 
 
@@ -62,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
     if opts is not None and opts.enabled:
         from hil.rerun_log import close_recording, log_trace, open_recording
 
-        rec = open_recording("hil", None, opts)
+        opts = resolve_save(opts, out / "run.rrd")
+        rec = open_recording("hil", getattr(args, "rerun_recording_id", None), opts)
         log_trace(rec, result.trace)
         close_recording(rec)
     print(f"hil sim: {s['cycle']} / {s['strategy']} / {s['powertrain']}"

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from hil.commands._common import add_config_arguments, config_from_args, write_json
 from hil.commands.plant import add_bus_arguments
+from hil.rerun_hil import add_hil_rerun_arguments, side_rerun
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -17,18 +18,30 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--peer-timeout", type=float, default=5.0, metavar="S",
                    help="stop with an error when the plant is silent this long")  # fmt: skip
     p.add_argument("--report", metavar="FILE", help="write the VCU's report as JSON")
+    add_hil_rerun_arguments(
+        p, default_save="vcu.rrd beside --report, else recordings/vcu-<time>.rrd"
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from hil.bus import parse_bus_spec
     from hil.hilrun import StopOnSignal, check_bus_usable, run_vcu
+    from hil.rerun_log import default_save_path
 
     cfg = config_from_args(args)
     spec = parse_bus_spec(args.bus)
     check_bus_usable(spec)
+    rrd = Path(args.report).parent / "vcu.rrd" if args.report else default_save_path("vcu")
     with StopOnSignal() as sig:
-        code, rep = run_vcu(cfg, spec, args.clock, stop=sig.event, peer_timeout_s=args.peer_timeout)
+        code, rep = run_vcu(
+            cfg,
+            spec,
+            args.clock,
+            stop=sig.event,
+            peer_timeout_s=args.peer_timeout,
+            rerun=side_rerun("vcu", args.rerun, args.rerun_recording_id, rrd),
+        )
     if sig.reason:
         print(f"vcu: stopped by {sig.reason}")
     rep["vcu_exit"] = code

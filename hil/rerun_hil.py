@@ -1,0 +1,583 @@
+"""Rerun logging of HIL runs (``hil run``, ``hil plant``, ``hil vcu``) and of decoded CAN logs
+(``hil decode``), on top of :mod:`hil.rerun_log`.
+
+- One recording per HIL run: ``hil run`` picks the recording id and gives it to both sides
+  (``--rerun-recording-id``); each side has its own sinks (``<run folder>/plant.rrd`` and
+  ``vcu.rrd``, and/or the same viewer), which :func:`hil.rerun_log.read_rrd` reads as one.
+- Live, from the nodes' ``on_step`` hooks (:func:`attach`): the plant logs its per-step trace
+  entities (``vehicle/speed/actual``, ``em1/torque``, ``battery/soc``, ...), the VCU what it
+  decided (``vcu/alpha``, ``vcu/mode``, ..., ``vcu/em1_torque_cmd``) and what it saw
+  (``vcu/inputs/<signal>``). ``sim_time`` is the end of the step, as the trace's ``time_s``.
+- Cost: steps are buffered and sent as columns (one ``send_columns`` per entity) every
+  :data:`BATCH_STEPS` steps or :data:`BATCH_WALL_S` of wall time. One ``log`` per entity and
+  step (``batch_steps=1``) costs about 1.3 ms per step for the VCU's 24 entities and makes .rrd
+  files ~15x bigger (a chunk per value) than batches of 200 steps.
+- ``hil decode --rerun``: every signal as ``can/<message>/<signal>`` (:func:`log_decoded`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import operator
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from hil import rerun_log as rl
+from hil.errors import HilError
+from hil.rerun_log import TIMELINE, RerunOptions
+
+if TYPE_CHECKING:
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    from hil.logdecode import DecodedLog
+    from hil.nodes import PlantNode, VcuNode
+
+log = logging.getLogger(__name__)
+
+#: Application id of every HIL recording (both sides and decoded logs: one recording id joins them).
+APP_ID = "hil"
+#: Live batches: at most this many steps (20 s simulated; lock-step runs ~100x real time) ...
+BATCH_STEPS = 200
+#: ... or this much wall time since the last batch (real-time: 10 steps at 10 Hz), whichever
+#: comes first: a live viewer lags about this much behind, however fast the run goes.
+BATCH_WALL_S = 1.0
+#: ``RerunOptions.save`` of ``--rerun save`` without a path: the command puts it in its run folder.
+RUN_FOLDER = Path("<run folder>")
+#: Timeline of ``hil decode --rerun``: seconds since the log's first frame.
+CAN_TIMELINE = "can_time"
+SIDES = ("plant", "vcu")
+
+# ---------------------------------------------------------------------------------------------
+# what each side logs
+
+
+def _plant_channels() -> list[tuple[str, str, float]]:
+    """(StepRecord field, entity, scale) of every trace channel the plant owns (W -> kW)."""
+    from plant.model import StepRecord
+
+    names = {f.name for f in fields(StepRecord)}
+    out = []
+    for column, entity in rl.TRACE_ENTITIES.items():
+        if column in names:
+            out.append((column, entity, 1.0))
+        elif column.endswith("_kw") and column[:-3] + "_w" in names:
+            out.append((column[:-3] + "_w", entity, 1e-3))
+    return out
+
+
+#: VCU outputs -> entity (trace channels first, then the commands), then compute time.
+_VCU_OUTPUTS = (
+    ("alpha", "vcu/alpha"),
+    ("mode", "vcu/mode"),
+    ("drive_torque_demand_nm", "vcu/drive_torque_demand"),
+    ("brake_torque_demand_nm", "vcu/brake_torque_demand"),
+    ("em1_torque_cmd_nm", "vcu/em1_torque_cmd"),
+    ("em2_torque_cmd_nm", "vcu/em2_torque_cmd"),
+    ("hyd_brake_front_nm", "vcu/hyd_brake_front_cmd"),
+    ("hyd_brake_rear_nm", "vcu/hyd_brake_rear_cmd"),
+)
+VCU_COMPUTE_ENTITY = "vcu/compute_us"
+VCU_INPUTS_PREFIX = "vcu/inputs/"
+
+#: Labels of the entities that are not trace channels (the VCU's commands and inputs).
+_EXTRA_LABELS = {
+    "vcu/em1_torque_cmd": "EM1 command [Nm]",
+    "vcu/em2_torque_cmd": "EM2 command [Nm]",
+    "vcu/hyd_brake_front_cmd": "hydraulic front command [Nm]",
+    "vcu/hyd_brake_rear_cmd": "hydraulic rear command [Nm]",
+}
+
+#: Views added to the default blueprint for HIL runs: what the VCU saw and commanded.
+HIL_VIEWS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
+    ("VCU on the bus", "Torque command vs actual",
+     ("vcu/em1_torque_cmd", "vcu/em2_torque_cmd", "em1/torque", "em2/torque")),
+    ("VCU on the bus", "Hydraulic command vs applied",
+     ("vcu/hyd_brake_front_cmd", "vcu/hyd_brake_rear_cmd", "brakes/hyd_front", "brakes/hyd_rear")),
+    ("VCU on the bus", "Pedals seen by the VCU",
+     ("vcu/inputs/accel_pedal", "vcu/inputs/brake_cmd")),
+    ("VCU on the bus", "Speed seen by the VCU", ("vcu/inputs/vehicle_speed_kmh",)),
+    ("VCU on the bus", "Motor limits seen by the VCU",
+     ("vcu/inputs/em1_max_drive_torque_nm", "vcu/inputs/em2_max_drive_torque_nm",
+      "vcu/inputs/em1_max_regen_torque_nm", "vcu/inputs/em2_max_regen_torque_nm")),
+    ("VCU on the bus", "Battery current and limits seen by the VCU",
+     ("vcu/inputs/pack_current_a", "vcu/inputs/max_discharge_current_a",
+      "vcu/inputs/max_charge_current_a")),
+    ("VCU on the bus", "SOC seen by the VCU", ("vcu/inputs/soc",)),
+    ("VCU on the bus", "Inputs valid", ("vcu/inputs/inputs_valid",)),
+)  # fmt: skip
+
+
+def _blueprint(views: Iterable[tuple[str, str, Sequence[str]]], timeline: str) -> rrb.Blueprint:
+    """Tabs of 2-column grids of time-series views, on ``timeline``."""
+    import rerun.blueprint as rrb
+
+    tabs: dict[str, list[rrb.TimeSeriesView]] = {}
+    for tab, title, contents in views:
+        view = rrb.TimeSeriesView(name=title, origin="/", contents=list(contents))
+        tabs.setdefault(tab, []).append(view)
+    grids = [rrb.Grid(*v, grid_columns=2, name=tab) for tab, v in tabs.items()]
+    return rrb.Blueprint(rrb.Tabs(*grids), rrb.TimePanel(timeline=timeline), collapse_panels=True)
+
+
+def hil_blueprint() -> rrb.Blueprint:
+    """The default blueprint (:data:`hil.rerun_log.BLUEPRINT_VIEWS`) plus :data:`HIL_VIEWS`."""
+    views = [(tab, title, [f"/{e}" for e in ents])
+             for tab, title, ents in (*rl.BLUEPRINT_VIEWS, *HIL_VIEWS)]  # fmt: skip
+    return _blueprint(views, TIMELINE)
+
+
+def _log_labels(rec: rr.RecordingStream, labels: Iterable[tuple[str, str]]) -> None:
+    """Static series names of entities that are not trace channels."""
+    import rerun as rr
+
+    for entity, label in labels:
+        rec.log(entity, rr.SeriesLines(names=[label]), static=True)
+
+
+def _ns(t_s: np.ndarray | float) -> Any:
+    """Seconds as rounded nanoseconds (rerun truncates float arrays but rounds scalars)."""
+    return np.round(np.asarray(t_s, np.float64) * 1e9).astype("timedelta64[ns]")
+
+
+# ---------------------------------------------------------------------------------------------
+# senders: batched columns (lock-step) or one step at a time (real-time)
+
+
+class _Arrow:
+    """A ready arrow array posing as a component batch (rerun's ``ComponentBatchLike``)."""
+
+    __slots__ = ("array",)
+
+    def __init__(self, array: Any) -> None:
+        self.array = array
+
+    def as_arrow_array(self) -> Any:
+        return self.array
+
+
+class _Columns:
+    """Buffer up to ``size`` steps (or ``wall_s`` seconds) of fixed entities, then send each
+    entity as one ``send_columns``."""
+
+    def __init__(
+        self, rec: rr.RecordingStream, entities: Sequence[str], size: int, wall_s: float
+    ) -> None:
+        import rerun as rr
+
+        self.rec, self.entities, self.size, self.wall_s = rec, list(entities), size, wall_s
+        self._clock = time.monotonic
+        self._due = self._clock() + wall_s
+        self._time_column, self._scalars = rr.TimeColumn, rr.Scalars.columns
+        self.t = np.empty(size, np.float64)
+        self.v = np.empty((len(self.entities), size), np.float64)
+        self.n = 0
+        self.batches = 0
+
+    def add(self, time_s: float, values: Sequence[float]) -> None:
+        n = self.n
+        self.t[n] = time_s
+        self.v[:, n] = values
+        self.n = n + 1
+        if self.n == self.size or self._clock() >= self._due:
+            self.flush()
+
+    def flush(self) -> None:
+        n, self.n = self.n, 0
+        self._due = self._clock() + self.wall_s
+        if not n:
+            return
+        self.batches += 1
+        t = self.t[:n]
+        full = [self._time_column(TIMELINE, duration=_ns(t))]
+        for entity, col in zip(self.entities, self.v[:, :n], strict=True):
+            ok = np.isfinite(col)
+            if ok.all():
+                index = full
+            elif ok.any():
+                index, col = [self._time_column(TIMELINE, duration=_ns(t[ok]))], col[ok]
+            else:
+                continue
+            self.rec.send_columns(entity, indexes=index, columns=self._scalars(scalars=col))
+
+
+class _Steps:
+    """Log each step at once: ``set_time`` + one ``log`` per entity (zero-copy arrow slices)."""
+
+    def __init__(self, rec: rr.RecordingStream, entities: Sequence[str]) -> None:
+        import pyarrow as pa
+        import rerun as rr
+
+        self.rec, self.entities, self.batches = rec, list(entities), 0
+        self._array, self._f64 = pa.array, pa.float64()
+        self._described, self._desc = rr.DescribedComponentBatch, rr.Scalars.descriptor_scalars()
+
+    def add(self, time_s: float, values: Sequence[float]) -> None:
+        self.rec.set_time(TIMELINE, duration=_ns(time_s)[()])
+        array = self._array(values, type=self._f64)
+        log_, described, desc = self.rec.log, self._described, self._desc
+        for i, (entity, v) in enumerate(zip(self.entities, values, strict=True)):
+            if v == v:  # not NaN
+                log_(entity, [described(_Arrow(array.slice(i, 1)), desc)])
+        self.batches += 1
+
+    def flush(self) -> None:
+        pass
+
+
+@dataclass
+class LiveLog:
+    """One side's live logging: its recording, a sender, and the cost it adds per step."""
+
+    side: str
+    rec: rr.RecordingStream
+    sender: _Columns | _Steps
+    recording_id: str
+    batch_steps: int
+    step_costs_s: list[float] = field(default_factory=list)
+    close_s: float = math.nan
+    closed: bool = False
+
+    def close(self) -> dict[str, Any]:
+        """Send what is buffered, flush and close the sinks (idempotent); the cost figures."""
+        if not self.closed:
+            self.closed = True
+            t0 = time.perf_counter()
+            try:
+                self.sender.flush()
+            finally:
+                rl.close_recording(self.rec)
+                self.close_s = time.perf_counter() - t0
+        return self.stats()
+
+    def stats(self) -> dict[str, Any]:
+        """``rerun_<side>_*``: steps logged, batches sent, mean / p99 / max added cost per step
+        (the max is a batch being sent), time to flush and close."""
+        p = f"rerun_{self.side}"
+        c = np.asarray(self.step_costs_s) * 1e6
+        out: dict[str, Any] = {"rerun_recording_id": self.recording_id, f"{p}_steps": int(c.size),
+                               f"{p}_batch_steps": self.batch_steps,
+                               f"{p}_batches": self.sender.batches}  # fmt: skip
+        if c.size:
+            out.update({f"{p}_us_per_step": float(c.mean()),
+                        f"{p}_p99_us": float(np.percentile(c, 99)), f"{p}_max_us": float(c.max())})  # fmt: skip
+        out[f"{p}_close_s"] = self.close_s
+        return out
+
+
+# ---------------------------------------------------------------------------------------------
+# the options of a HIL run
+
+
+@dataclass(frozen=True, slots=True)
+class HilRerun:
+    """The rerun sinks of one HIL run: both sides log into one recording (one id).
+
+    ``batch_steps``: at most this many steps per ``send_columns`` batch (default
+    :data:`BATCH_STEPS`, and at most :data:`BATCH_WALL_S` apart); 1: ``log`` every step."""
+
+    recording_id: str
+    plant: RerunOptions = RerunOptions()
+    vcu: RerunOptions = RerunOptions()
+    batch_steps: int | None = None
+
+    @property
+    def enabled(self) -> bool:
+        """True when either side has a sink."""
+        return self.plant.enabled or self.vcu.enabled
+
+    def side(self, name: str) -> RerunOptions:
+        """The sinks of ``plant`` or ``vcu``."""
+        if name not in SIDES:
+            raise ValueError(f"side {name!r}: expected plant or vcu")
+        return self.plant if name == "plant" else self.vcu
+
+    def files(self) -> list[Path]:
+        """The ``.rrd`` files the run writes."""
+        return [o.save for o in (self.plant, self.vcu) if o.save is not None]
+
+    def describe(self) -> str:
+        """Where the recording goes: ``.rrd`` files and viewers, comma separated."""
+        sinks = [str(f) for f in self.files()]
+        sinks += ["spawned viewer"] * self.plant.spawn + [self.plant.connect or ""] * bool(
+            self.plant.connect
+        )
+        return ", ".join(sinks)
+
+    def child_argv(self, side: str) -> list[str]:
+        """``--rerun ...`` options for a ``hil plant`` / ``hil vcu`` child (empty: no logging)."""
+        o = self.side(side)
+        if not o.enabled:
+            return []
+        argv = ["--rerun-recording-id", self.recording_id]
+        if o.save is not None:
+            argv.append(f"--rerun=save={o.save}")
+        if o.spawn:
+            argv.append("--rerun=spawn")
+        if o.connect is not None:
+            argv.append(f"--rerun=connect={o.connect}")
+        return argv
+
+
+class _SaveDefaultAction(rl._RerunAction):
+    """``--rerun save`` without a path means :data:`RUN_FOLDER` (the command resolves it)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):  # noqa: ANN001
+        super().__call__(parser, namespace, values, option_string)
+        tokens = list(values)
+        if len(tokens) == 1 and tokens[0] == "save":
+            setattr(namespace, self.dest, replace(getattr(namespace, self.dest), save=RUN_FOLDER))
+
+
+def add_hil_rerun_arguments(parser: argparse.ArgumentParser, *, default_save: str) -> None:
+    """``--rerun save [FILE.rrd] | spawn | connect [URL]`` (``save`` alone: ``default_save``),
+    ``--rerun-url`` and ``--rerun-recording-id``; ``args.rerun`` is a :class:`RerunOptions`."""
+    group = parser.add_argument_group("rerun viewer")
+    group.add_argument("--rerun", nargs="+", action=_SaveDefaultAction, dest="rerun",
+                       default=RerunOptions(), metavar="MODE",
+                       help=f"log to rerun: 'save [FILE.rrd]' (default {default_save}), 'spawn' a "
+                       "viewer, 'connect [URL]' to a running one; repeat to combine")  # fmt: skip
+    group.add_argument("--rerun-url", action=rl._RerunUrlAction, dest="rerun", metavar="URL",
+                       help=f"viewer to connect to (default rerun+http://127.0.0.1:{rl.DEFAULT_PORT}/proxy)")  # fmt: skip
+    group.add_argument("--rerun-recording-id", metavar="ID",
+                       help="recording id to log into (default: a new one; give the same id to "
+                       "join recordings, e.g. plant and VCU started by hand)")  # fmt: skip
+
+
+def resolve_save(options: RerunOptions, default: Path) -> RerunOptions:
+    """``options`` with ``save`` without a path (:data:`RUN_FOLDER`) replaced by ``default``."""
+    return replace(options, save=default) if options.save == RUN_FOLDER else options
+
+
+def _live_viewers(options: RerunOptions, recording_id: str) -> RerunOptions:
+    """The viewers of ``options`` checked once for a whole run (one warning each when not there),
+    so that the two sides neither spawn twice nor warn twice."""
+    spawn = False
+    if options.spawn:
+        probe = rl.open_recording(APP_ID, recording_id, RerunOptions(spawn=True),
+                                  blueprint=hil_blueprint())  # fmt: skip
+        spawn = probe.is_enabled()
+        rl.close_recording(probe)
+    connect = None
+    if options.connect is not None:
+        url = rl.normalize_url(options.connect)
+        if rl._reachable(url):
+            connect = url
+        else:
+            log.warning("rerun: no viewer reachable at %s; going on without it", url)
+    return RerunOptions(spawn=spawn, connect=connect)
+
+
+def run_rerun(options: RerunOptions, recording_id: str | None, out: Path) -> HilRerun | None:
+    """``hil run``'s sinks: ``save`` alone -> ``<out>/plant.rrd`` and ``<out>/vcu.rrd``,
+    ``save FILE.rrd`` -> ``FILE-plant.rrd`` and ``FILE-vcu.rrd``; viewers checked here, once.
+    None when nothing is left to log to."""
+    if not options.enabled:
+        return None
+    save = options.save
+    if save is not None and save != RUN_FOLDER and save.suffix != ".rrd":
+        raise HilError(f"--rerun save: {save} should end in .rrd")
+    rid = recording_id or rl.new_recording_id()
+    viewers = _live_viewers(options, rid)
+
+    def side(name: str) -> RerunOptions:
+        if save is None:
+            return viewers
+        path = (
+            out / f"{name}.rrd" if save == RUN_FOLDER else save.with_name(f"{save.stem}-{name}.rrd")
+        )
+        return replace(viewers, save=path)
+
+    hr = HilRerun(rid, plant=side("plant"), vcu=side("vcu"))
+    return hr if hr.enabled else None
+
+
+def side_rerun(
+    side: str, options: RerunOptions, recording_id: str | None, default_save: Path
+) -> HilRerun | None:
+    """The sinks of ``hil plant`` or ``hil vcu`` alone (``save`` alone: ``default_save``)."""
+    if not options.enabled:
+        return None
+    opts = resolve_save(options, default_save)
+    rid = recording_id or rl.new_recording_id()
+    return HilRerun(rid, **{side: opts})
+
+
+# ---------------------------------------------------------------------------------------------
+# live logging from the nodes
+
+
+def _open(side: str, rerun: HilRerun, entities: Sequence[str]) -> LiveLog | None:
+    opts = rerun.side(side)
+    if not opts.enabled:
+        return None
+    rec = rl.open_recording(APP_ID, rerun.recording_id, opts, blueprint=hil_blueprint())
+    if not rec.is_enabled():  # every viewer unreachable, no file: nothing to do
+        return None
+    batch = rerun.batch_steps or BATCH_STEPS
+    if batch > 1:
+        sender: _Columns | _Steps = _Columns(rec, entities, batch, BATCH_WALL_S)
+    else:
+        sender = _Steps(rec, entities)
+    return LiveLog(side, rec, sender, rerun.recording_id, batch)
+
+
+def attach(node: PlantNode | VcuNode, rerun: HilRerun | None) -> LiveLog | None:
+    """Log ``node``'s steps live into the run's recording through its ``on_step`` hook (an
+    existing hook is still called). None when ``rerun`` has no sink for this side.
+
+    Call :meth:`LiveLog.close` when the node has stopped."""
+    from hil.nodes import PlantNode
+
+    if rerun is None:
+        return None
+    lockstep = node.clock_mode == "lockstep"
+    previous = node.on_step
+    clock = time.perf_counter
+    if isinstance(node, PlantNode):
+        channels = _plant_channels()
+        live = _open("plant", rerun, [e for _, e, _ in channels])
+        if live is None:
+            return None
+        get = operator.attrgetter(*(f for f, _, _ in channels))
+        scales = [s for _, _, s in channels]
+        add, costs = live.sender.add, live.step_costs_s
+
+        def plant_step(k: int, rec: Any, out: Any) -> None:
+            t0 = clock()
+            add(rec.time_s, [v * s for v, s in zip(get(rec), scales, strict=True)])
+            costs.append(clock() - t0)
+            if previous is not None:
+                previous(k, rec, out)
+
+        node.on_step = plant_step
+        return live
+
+    from vcu_sim.interface import VcuInputs
+
+    in_fields = list(VcuInputs.__dataclass_fields__)
+    entities = [e for _, e in _VCU_OUTPUTS] + [VCU_COMPUTE_ENTITY]
+    entities += [VCU_INPUTS_PREFIX + f for f in in_fields]
+    live = _open("vcu", rerun, entities)
+    if live is None:
+        return None
+    _log_labels(
+        live.rec, [*_EXTRA_LABELS.items(), *((VCU_INPUTS_PREFIX + f, f) for f in in_fields)]
+    )
+    get_out = operator.attrgetter(*(f for f, _ in _VCU_OUTPUTS))
+    get_in = operator.attrgetter(*in_fields)
+    add, costs, values, dt = live.sender.add, live.step_costs_s, node.rx.values, node.dt
+
+    def vcu_step(k: int, inp: Any, out: Any, us: float) -> None:
+        t0 = clock()
+        # sim_time: end of the step whose DYNO_Sync the VCU answers (real-time: the latest one)
+        step = k if lockstep else int(values.get("step_counter", 0))
+        add((step + 1) * dt, [*get_out(out), us, *map(float, get_in(inp))])
+        costs.append(clock() - t0)
+        if previous is not None:
+            previous(k, inp, out, us)
+
+    node.on_step = vcu_step
+    return live
+
+
+# ---------------------------------------------------------------------------------------------
+# decoded CAN logs
+
+
+def log_decoded(rec: rr.RecordingStream, decoded: DecodedLog, *, step_s: float) -> int:
+    """Send every decoded signal as ``can/<message>/<signal>``, one ``send_columns`` each, on
+    ``can_time`` (s since the log's first frame) and, when the log has DYNO_Sync frames, on
+    ``sim_time`` = (step_counter + 1) x ``step_s`` of the latest DYNO_Sync at or before the frame
+    (the end of the step, as the live plant and VCU log it). Returns the number of signals."""
+    import rerun as rr
+
+    tables = {m: t for m, t in decoded.tables.items() if len(t)}
+    if not tables:
+        return 0
+    t0 = min(float(np.min(t.index.to_numpy(np.float64))) for t in tables.values())
+    sync = tables.get("DYNO_Sync")
+    if sync is not None:
+        order = np.argsort(sync.index.to_numpy(np.float64), kind="stable")
+        sync_t = sync.index.to_numpy(np.float64)[order]
+        sync_step = sync["step_counter"].to_numpy(np.float64)[order]
+    sent = 0
+    for msg, table in tables.items():
+        t = table.index.to_numpy(np.float64)
+        times = {CAN_TIMELINE: t - t0}
+        if sync is not None:
+            i = np.searchsorted(sync_t, t, side="right") - 1
+            times[TIMELINE] = np.where(i >= 0, sync_step[np.maximum(i, 0)] + 1.0, 0.0) * step_s
+        for signal in table.columns:
+            v = table[signal].to_numpy(np.float64)
+            ok = np.isfinite(v)
+            if not ok.any():
+                continue
+            index = [rr.TimeColumn(name, duration=_ns(x[ok])) for name, x in times.items()]
+            rec.send_columns(f"can/{msg}/{signal}", indexes=index,
+                             columns=rr.Scalars.columns(scalars=v[ok]))  # fmt: skip
+            sent += 1
+    return sent
+
+
+def decode_blueprint(decoded: DecodedLog) -> rrb.Blueprint:
+    """One view per message (its signals, without CRC and counter), on ``sim_time`` when the
+    log has DYNO_Sync frames, else on ``can_time``."""
+    views = []
+    for msg, table in decoded.tables.items():
+        if len(table):
+            signals = [c for c in table.columns if not c.endswith(("_crc", "_counter"))]
+            views.append(("CAN", msg, [f"/can/{msg}/{s}" for s in signals]))
+    has_sync = len(decoded.tables.get("DYNO_Sync", ()))
+    return _blueprint(views, TIMELINE if has_sync else CAN_TIMELINE)
+
+
+def _run_folder_facts(log_path: Path) -> tuple[str | None, float | None]:
+    """(rerun recording id, step in s) of the HIL run whose folder holds ``log_path``, if known."""
+    rid, step = None, None
+    for name in ("summary.json", "run.json"):
+        try:
+            data = json.loads((log_path.parent / name).read_text())
+        except (OSError, ValueError):
+            continue
+        if not isinstance(data, dict):
+            continue
+        summary = data.get("summary") if isinstance(data.get("summary"), dict) else data
+        rid = rid or summary.get("rerun_recording_id")
+        options = data.get("options") if isinstance(data.get("options"), dict) else {}
+        step = step or options.get("step_s")
+    return (str(rid) if rid else None), (float(step) if step else None)
+
+
+def save_decoded(
+    log_path: str | Path,
+    decoded: DecodedLog,
+    options: RerunOptions,
+    recording_id: str | None,
+    db: Any,
+) -> str:
+    """``hil decode --rerun``: log ``decoded`` to the sinks (``save`` alone: ``LOG`` with an
+    ``.rrd`` suffix). Recording id and step: the given id, else the HIL run's (its
+    ``summary.json`` beside the log), so the log joins the run's recording. A line to print."""
+    path = Path(log_path)
+    run_rid, run_step = _run_folder_facts(path)
+    rid = recording_id or run_rid or rl.new_recording_id()
+    try:
+        cycle_ms = db.get_message_by_name("DYNO_Sync").cycle_time
+    except KeyError:
+        cycle_ms = None
+    step_s = run_step or (cycle_ms / 1000.0 if cycle_ms else 0.1)
+    opts = resolve_save(options, path.with_suffix(".rrd"))
+    rec = rl.open_recording(APP_ID, rid, opts, blueprint=decode_blueprint(decoded))
+    n = log_decoded(rec, decoded, step_s=step_s)
+    rl.close_recording(rec)
+    where = HilRerun(rid, plant=opts).describe() or "no sink"
+    return f"rerun: {n} signals as can/<message>/<signal> -> {where} (recording {rid})"
