@@ -581,3 +581,19 @@ def save_decoded(
     rl.close_recording(rec)
     where = HilRerun(rid, plant=opts).describe() or "no sink"
     return f"rerun: {n} signals as can/<message>/<signal> -> {where} (recording {rid})"
+
+
+def save_frames(
+    log_path: str | Path,
+    frames: Any,
+    options: RerunOptions,
+    recording_id: str | None,
+    dbc: str | Path | None = None,
+) -> str:
+    """:func:`save_decoded` of raw :class:`hil.logdecode.Frames` (decoded with ``dbc``, default
+    the project's), e.g. the log ``hil replay`` plays. A line to print."""
+    from hil.codec import load_dbc
+    from hil.logdecode import decode_frames
+
+    db = load_dbc(dbc)
+    return save_decoded(log_path, decode_frames(frames, db), options, recording_id, db)

@@ -222,3 +222,18 @@ def test_hil_blueprint_shows_what_the_vcu_logs():
     assert len(plant) == 22 and not any(e.startswith("vcu/") for e in plant)
     tabs = rh.hil_blueprint().root_container.contents
     assert [t.name for t in tabs] == ["Overview", "Battery, brakes, VCU", "VCU on the bus"]
+
+
+def test_hil_replay_logs_the_played_log(hil_run, tmp_path: Path):
+    out, _ = hil_run
+    rrd = tmp_path / "replay.rrd"
+    p = hil("replay", str(out / "bus.log"), "--bus", f"virtual:rp{time.monotonic_ns()}",
+            "--speed", "0", "--rerun", "save", str(rrd))  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    rid = json.loads((out / "summary.json").read_text())["rerun_recording_id"]
+    assert f"(recording {rid})" in p.stdout
+    decoded = decode_log(out / "bus.log")
+    back = read_on(rrd, "can/VCU_Status/alpha", rh.CAN_TIMELINE)
+    want = decoded.tables["VCU_Status"]["alpha"]
+    assert len(back) == len(want) >= STEPS
+    np.testing.assert_allclose(back.to_numpy(), want.to_numpy(np.float64), rtol=1e-12)
