@@ -18,6 +18,7 @@ import can
 from hil.bus import open_bus
 from hil.errors import HilError
 from hil.logdecode import Frames, read_frames
+from hil.rerun_hil import add_hil_rerun_arguments, save_frames
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -43,6 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="X",
         help="time scale: 1 recorded timing, 2 twice as fast, 0 as fast as possible",
     )
+    add_hil_rerun_arguments(parser, default_save="LOG with .rrd for its suffix")
     parser.set_defaults(func=run)
 
 
@@ -50,7 +52,10 @@ def run(args: argparse.Namespace) -> int:
     """Carry out ``hil replay`` (bus playback); returns the exit code."""
     speed = _check_speed(args.speed)
     frames = read_frames(args.log)
-    return _replay_on_bus(args, frames, speed)
+    code = _replay_on_bus(args, frames, speed)
+    if args.rerun.enabled:  # the played log, as hil decode --rerun logs it
+        print(save_frames(args.log, frames, args.rerun, args.rerun_recording_id))
+    return code
 
 
 def _check_speed(speed: float) -> float:
