@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import signal
 import subprocess
 import sys
@@ -254,8 +253,3 @@ def check_bus_usable(spec: BusSpec) -> None:
             f"socketcan interface {spec.channel} is not available on this machine "
             "(create it with `hil vcan up`, needs root and a kernel with vcan; or use virtual:<name>)"
         )
-
-
-def pid_tag() -> str:
-    """A short process tag for logs."""
-    return f"{os.getpid()}"

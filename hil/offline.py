@@ -14,7 +14,7 @@ from hil.config import RunConfig
 from plant.cycle import Cycle
 from plant.model import Plant, PlantState, Sensed, StepRecord
 from vcu_sim.interface import Mode, VcuOutputs
-from vcu_sim.strategies import SplitStrategy, StrategyParams, make_strategy
+from vcu_sim.strategies import SplitStrategy, make_strategy
 from vcu_sim.vcu import Vcu
 
 TRACE_COLUMNS = (
@@ -220,6 +220,15 @@ def summarize(
     }
 
 
+def add_single_reference(cfg: RunConfig, summary: dict[str, Any]) -> None:
+    """Add the single-motor powertrain's consumption (offline) and the saving against it."""
+    if cfg.plant.powertrain != "dual" or "consumption_kwh_per_100km" not in summary:
+        return
+    c_ref = simulate(single_config(cfg)).summary["consumption_kwh_per_100km"]
+    summary["single_consumption_kwh_per_100km"] = c_ref
+    summary["saving_vs_single_pct"] = (c_ref - summary["consumption_kwh_per_100km"]) / c_ref * 100.0
+
+
 def single_config(cfg: RunConfig) -> RunConfig:
     """The same configuration with the single-motor powertrain."""
     return cfg.with_overrides({"powertrain.type": "single"})
@@ -228,8 +237,3 @@ def single_config(cfg: RunConfig) -> RunConfig:
 def with_strategy(cfg: RunConfig, name: str, **kw: Any) -> RunConfig:
     """The same configuration with another strategy (and strategy settings)."""
     return replace(cfg, strategy=replace(cfg.strategy, name=name, **kw))
-
-
-def strategy_params(cfg: RunConfig) -> StrategyParams:
-    """The configured strategy settings."""
-    return cfg.strategy

@@ -13,7 +13,7 @@ from hil.commands._common import (
     run_dir,
     write_json,
 )
-from hil.offline import SimResult, simulate, single_config
+from hil.offline import SimResult, add_single_reference, simulate
 from hil.rerun_hil import add_hil_rerun_arguments, resolve_save
 
 
@@ -32,12 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run_with_reference(cfg, *, progress: bool = True, compare: bool = True) -> SimResult:
     """The run, plus the single-motor run of the same cycle for the saving figure."""
     result = simulate(cfg, progress=progress)
-    if compare and cfg.plant.powertrain == "dual":
-        ref = simulate(single_config(cfg), progress=False)
-        c_ref = ref.summary["consumption_kwh_per_100km"]
-        c = result.summary["consumption_kwh_per_100km"]
-        result.summary["single_consumption_kwh_per_100km"] = c_ref
-        result.summary["saving_vs_single_pct"] = (c_ref - c) / c_ref * 100.0
+    if compare:
+        add_single_reference(cfg, result.summary)
     return result
 
 
