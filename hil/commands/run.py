@@ -57,6 +57,10 @@ def run(args: argparse.Namespace) -> int:
             )
     if sig.reason:
         print(f"hil run: stopped by {sig.reason}")
+    if code == 0 and s:
+        from hil.offline import add_single_reference
+
+        add_single_reference(cfg, s)
     mode = "threads" if in_process else "two processes"
     print(f"hil run: {s.get('cycle', cfg.cycle_name)} / {s.get('strategy', cfg.strategy.name)} / "
           f"{spec.interface}:{spec.channel} ({mode}, {args.clock})")  # fmt: skip
