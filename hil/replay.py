@@ -101,7 +101,7 @@ class LogBus(can.BusABC):
         self.stop = stop or threading.Event()
         #: (index in ``frames`` of the last frame handed out before it, message) per sent frame
         self.sent: list[tuple[int, can.Message]] = []
-        #: END frames added because the log has none the node accepted (0: the log ended the run)
+        #: added END frames handed out (0: the log itself ended the run)
         self.end_frames_added = 0
         self._tail: list[can.Message] | None = None
         self._enc = Encoder(load_dbc())
