@@ -96,7 +96,8 @@ class LogBus(can.BusABC):
             names[c] if c < len(names) else names[0] for c in frames.channel[idx].tolist()
         ]
         dlc = frames.dlc[idx].tolist()
-        self._data = [bytes(row[:n]) for row, n in zip(frames.data[idx].tolist(), dlc, strict=True)]
+        buf = frames.data[idx].tobytes()
+        self._data = [buf[8 * i : 8 * i + n] for i, n in enumerate(dlc)]
         self._i = 0
         self.stop = stop or threading.Event()
         #: (index in ``frames`` of the last frame handed out before it, message) per sent frame

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 import can
 
 from hil.bus import open_bus
+from hil.commands._common import add_config_arguments, write_json
 from hil.errors import HilError
 from hil.logdecode import Frames, read_frames
 
@@ -65,28 +66,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--report", metavar="FILE", help="--vcu: write the comparison as JSON to FILE"
     )
-    _add_config_arguments(parser)
+    add_config_arguments(parser)
     parser.set_defaults(func=run)
-
-
-def _add_config_arguments(p: argparse.ArgumentParser) -> None:
-    """The options of ``hil.commands._common.add_config_arguments``, defaults from run.json.
-
-    Declared here so that building this parser does not import the models (``hil.config``
-    pulls in numba: seconds on a slow VM for a bus playback that never needs them)."""
-    g = p.add_argument_group("--vcu configuration (default: the run.json beside LOG)")
-    g.add_argument("--config", metavar="FILE", help="vehicle TOML")
-    g.add_argument("--cycle", help="cycle name or CSV (only reported: the VCU does not read it)")
-    g.add_argument("--strategy", help="torque split strategy (even, rule, anlpso, ...)")
-    g.add_argument("--powertrain", choices=("dual", "single"))
-    g.add_argument("--no-regen", action="store_true", help="hydraulic braking only")
-    g.add_argument("--soc0", type=float, metavar="SOC", help="initial SOC in [0, 1]")
-    g.add_argument("--seed", type=int, help="seed of the stochastic strategies")
-    g.add_argument("--step", type=float, metavar="S", help="simulation step in s")
-    g.add_argument("--cap", metavar="KMH", help="speed cap in km/h, or 'none'")
-    g.add_argument("--cap-method", choices=("clip", "keep-distance"))
-    g.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override any config value (repeatable), e.g. --set vcu.soc_low=0.2")  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
@@ -131,7 +112,6 @@ def _replay_on_bus(args: argparse.Namespace, frames: Frames, speed: float) -> in
 
 
 def _replay_vcu(args: argparse.Namespace) -> int:
-    from hil.commands._common import write_json
     from hil.replay import config_for_log, dbc_mismatch, read_run_json, replay_vcu
 
     log = Path(args.log)
