@@ -429,6 +429,10 @@ class VcuNode:
     def run(self) -> dict[str, Any]:
         """Serve until the plant says END; returns the VCU report. Raises PeerLost or Stopped."""
         clock = time.monotonic
+        # Frames queued while this process was starting (the socket may have dropped some of
+        # them) are history: the plant re-sends step 0 until it gets an answer.
+        while self.bus.recv(timeout=0.0) is not None:
+            pass
         t0 = clock()
         last_rx = t0
         started = False

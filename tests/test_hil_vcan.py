@@ -3,6 +3,8 @@ two OS processes agree with the offline run, and can-utils' candump reads our bu
 
 from __future__ import annotations
 
+import json
+import os
 import signal
 import subprocess
 import sys
@@ -26,23 +28,43 @@ def hil_run(out: Path, *args: str, timeout: float = 1500) -> subprocess.Complete
                            "--out", str(out), *args], capture_output=True, text=True, timeout=timeout)  # fmt: skip
 
 
+def _segment(tmp_path: Path, cycle: str, seconds: int) -> str:
+    """The first ``seconds`` of a built-in cycle (capped as configured) as a user CSV."""
+    c = base_config(cycle).cycle()
+    keep = c.time_s <= seconds
+    path = tmp_path / f"{cycle}-{seconds}s.csv"
+    pd.DataFrame({"time_s": c.time_s[keep], "speed_kmh": c.speed_kmh[keep]}).to_csv(
+        path, index=False
+    )
+    return str(path)
+
+
+# Under TCG emulation a lock-step step costs ~50 ms (the full NEDC takes ~10 min), so CI runs
+# the first 150 s of each cycle; HIL_FULL_CYCLES=1 runs the whole cycles (see the issue notes).
+FULL = os.environ.get("HIL_FULL_CYCLES", "") == "1"
+
+
 @pytest.mark.parametrize("cycle", ["nedc", "wltc"])
 def test_lockstep_over_vcan_agrees_with_offline(vcan_channel, tmp_path, cycle: str) -> None:
-    r = hil_run(
-        tmp_path, "--cycle", cycle, "--strategy", "anlpso", "--seed", "0", "--record", "none"
-    )
+    arg = cycle if FULL else _segment(tmp_path, cycle, 150)
+    r = hil_run(tmp_path, "--cycle", arg, "--strategy", "anlpso", "--seed", "0", "--record", "none",
+                timeout=3000)  # fmt: skip
     assert r.returncode == 0, r.stdout + r.stderr
     assert "two processes" in r.stdout
     trace = pd.read_parquet(tmp_path / "trace.parquet")
-    cfg = base_config(cycle)
+    cfg = base_config(cycle).with_overrides({"cycle.name": arg})
     exact = simulate(cfg, quantize=True).trace
-    for col in ("alpha", "em1_torque_nm", "em2_torque_nm", "mode", "soc", "battery_power_kw"):
-        np.testing.assert_array_equal(trace[col].to_numpy(), exact[col].to_numpy(), err_msg=col)
+    assert len(trace) == len(exact)
+    for col in exact.columns:
+        if col != "vcu_compute_us":
+            np.testing.assert_array_equal(trace[col].to_numpy(), exact[col].to_numpy(), err_msg=col)
     off = simulate(cfg).trace
     e_h, e_o = energy_terms_kwh(trace, 0.1), energy_terms_kwh(off, 0.1)
     assert e_h["battery"] == pytest.approx(e_o["battery"], rel=1e-3)
     assert e_h["motor_loss"] == pytest.approx(e_o["motor_loss"], rel=1e-3)
-    print(f"{cycle}: HIL over vcan0 {r.stdout.split('x_real_time')[-1].split()[0]} x real time")
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["plant_rx_errors"] == 0 and s["vcu_rx_errors"] == 0
+    print(f"{cycle}: HIL over vcan0, {len(trace)} steps, {s['x_real_time']:.2f} x real time")
 
 
 def test_candump_records_a_hil_run_that_our_dbc_decodes(vcan_channel, tmp_path) -> None:
