@@ -71,9 +71,12 @@ _END_FRAMES = 3  # like PlantNode._finish: with consecutive counters one is alwa
 class LogBus(can.BusABC):
     """A bus whose ``recv()`` plays recorded frames and whose ``send()`` keeps what is sent.
 
-    ``skip_ids`` (standard ids) are not handed out: the listening node's own frames. After the
-    last frame, if no valid DYNO_Sync END went out, three END frames follow (counters after the
-    last recorded DYNO_Sync, step counter of the last one); then ``recv()`` returns None and sets
+    ``skip_ids`` (standard ids) are not handed out: the listening node's own frames. A frame
+    arrives only while someone waits for it: ``recv(timeout=0)`` finds nothing queued (like a
+    live bus before the plant has sent anything, so a node that drops what queued up while it
+    started drops nothing) and blocking calls get the frames in order. After the last frame,
+    three DYNO_Sync END frames follow (counters after the last recorded DYNO_Sync, step counter
+    of the last one), for a node that has not seen an END; then ``recv()`` returns None and sets
     ``stop`` so a node that is still waiting stops.
     """
 
@@ -133,6 +136,8 @@ class LogBus(can.BusABC):
         ]
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if timeout is not None and timeout <= 0:
+            return None, False  # a poll: frames arrive only while someone waits
         i = self._i
         if i < len(self._ids):
             self._i = i + 1

@@ -303,8 +303,9 @@ def test_log_bus_feeds_the_plant_side_and_ends_the_run() -> None:
     )
     stop = threading.Event()
     bus = LogBus(part, skip_ids={0x180, 0x181, 0x190, 0x191}, stop=stop)
+    assert bus.recv(timeout=0) is None and bus.delivered == 0  # a poll finds nothing queued
     got = []
-    while (msg := bus.recv(timeout=0)) is not None:
+    while (msg := bus.recv(timeout=0.1)) is not None:
         got.append(msg)
     assert n_sync == STEPS + 3
     assert len(got) == 10 * 10 + 3  # 9 plant frames and DYNO_Sync per step, then 3 ENDs

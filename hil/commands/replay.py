@@ -19,9 +19,9 @@ from typing import TYPE_CHECKING, Any
 import can
 
 from hil.bus import open_bus
-from hil.commands._common import add_config_arguments, write_json
 from hil.errors import HilError
 from hil.logdecode import Frames, read_frames
+from hil.rerun_hil import add_hil_rerun_arguments, save_frames
 
 if TYPE_CHECKING:
     from hil.replay import ReplayResult
@@ -66,8 +66,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--report", metavar="FILE", help="--vcu: write the comparison as JSON to FILE"
     )
-    add_config_arguments(parser)
+    add_hil_rerun_arguments(parser, default_save="LOG with .rrd for its suffix")
+    _add_config_arguments(parser)
     parser.set_defaults(func=run)
+
+
+def _add_config_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``hil.commands._common.add_config_arguments``, defaults from run.json.
+
+    Declared here so that building this parser does not import the models (``hil.config``
+    pulls in numba: seconds on a slow VM for a bus playback that never needs them)."""
+    g = p.add_argument_group("--vcu configuration (default: the run.json beside LOG)")
+    g.add_argument("--config", metavar="FILE", help="vehicle TOML")
+    g.add_argument("--cycle", help="cycle name or CSV (only reported: the VCU does not read it)")
+    g.add_argument("--strategy", help="torque split strategy (even, rule, anlpso, ...)")
+    g.add_argument("--powertrain", choices=("dual", "single"))
+    g.add_argument("--no-regen", action="store_true", help="hydraulic braking only")
+    g.add_argument("--soc0", type=float, metavar="SOC", help="initial SOC in [0, 1]")
+    g.add_argument("--seed", type=int, help="seed of the stochastic strategies")
+    g.add_argument("--step", type=float, metavar="S", help="simulation step in s")
+    g.add_argument("--cap", metavar="KMH", help="speed cap in km/h, or 'none'")
+    g.add_argument("--cap-method", choices=("clip", "keep-distance"))
+    g.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override any config value (repeatable), e.g. --set vcu.soc_low=0.2")  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
@@ -84,7 +105,15 @@ def run(args: argparse.Namespace) -> int:
         raise HilError(f"{given[0]}: only with --vcu (bus playback sends the log as it is)")
     speed = _check_speed(1.0 if args.speed is None else args.speed)
     frames = read_frames(args.log)
-    return _replay_on_bus(args, frames, speed)
+    code = _replay_on_bus(args, frames, speed)
+    _log_to_rerun(args, frames)
+    return code
+
+
+def _log_to_rerun(args: argparse.Namespace, frames: Frames) -> None:
+    """With --rerun: the played log, as ``hil decode --rerun`` logs it."""
+    if args.rerun.enabled:
+        print(save_frames(args.log, frames, args.rerun, args.rerun_recording_id))
 
 
 def _check_speed(speed: float) -> float:
@@ -112,6 +141,7 @@ def _replay_on_bus(args: argparse.Namespace, frames: Frames, speed: float) -> in
 
 
 def _replay_vcu(args: argparse.Namespace) -> int:
+    from hil.commands._common import write_json
     from hil.replay import config_for_log, dbc_mismatch, read_run_json, replay_vcu
 
     log = Path(args.log)
@@ -170,6 +200,7 @@ def _replay_vcu(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise HilError(f"--report {path}: cannot write ({exc.strerror or exc})") from None
         print(f"report: {path}")
+    _log_to_rerun(args, frames)
     return EXIT_IDENTICAL if comp.identical else EXIT_DIFFER
 
 
