@@ -228,7 +228,7 @@ def test_realtime_clock_reports_jitter() -> None:
     for key in ("vcu_task_period_jitter_median_us", "vcu_task_deadline_misses"):
         assert key in rep
     assert s["plant_frame_period_jitter_median_us"] < 20_000  # well under a 100 ms period
-    assert s["hil_wall_s"] == pytest.approx(40 * 0.1, abs=0.5)
+    assert s["hil_wall_s"] == pytest.approx(40 * 0.1, abs=2.0)  # deadlines, not as fast as possible
 
 
 def test_hil_run_cli_sigterm_stops_cleanly(tmp_path) -> None:
