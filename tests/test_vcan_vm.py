@@ -23,7 +23,9 @@ VCAN_VM = REPO / "scripts" / "vcan-vm"
 
 PING_ID, PONG_ID = 0x0A1, 0x0A2
 READY_ID, END_ID = 0x7FF, 0x7FE  # candump sync frames, standard ids not used by the test frames
-RTT_BOUND_S = 0.020  # generous: TCG emulation makes Python ~15-40x slower than on the host
+# Generous: under qemu's TCG Python is ~15-40x slower than on the host (median seen: 2.5-9.5 ms,
+# the upper end with the 2-core host saturated by other VMs). HIL_VCAN_RTT_MAX_MS overrides it.
+RTT_BOUND_S = float(os.environ.get("HIL_VCAN_RTT_MAX_MS", "20")) / 1e3
 
 
 def _std_filter(can_id: int) -> list[dict]:
