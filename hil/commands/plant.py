@@ -25,9 +25,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", metavar="DIR", help="output folder (default: recordings/<run-id>)")
     p.add_argument("--record", nargs="?", const="log", metavar="FMT",
                    help="record every frame on the bus (log, asc, blf, csv, trc, mf4)")  # fmt: skip
-    p.add_argument("--command-timeout", type=float, default=1.0, metavar="S",
+    p.add_argument("--command-timeout", type=float, default=5.0, metavar="S",
                    help="lock-step: wait this long for the VCU's answer, then brake safely")  # fmt: skip
-    p.add_argument("--peer-timeout", type=float, default=5.0, metavar="S",
+    p.add_argument("--peer-timeout", type=float, default=15.0, metavar="S",
                    help="stop with an error when the VCU is silent this long")  # fmt: skip
     add_hil_rerun_arguments(p, default_save="<out>/plant.rrd")
     p.set_defaults(func=run)

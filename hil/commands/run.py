@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
           f"{spec.interface}:{spec.channel} ({mode}, {args.clock})")  # fmt: skip
     if s:
         print(format_summary(s))
-        for key in ("x_real_time", "plant_fallback_steps", "vcu_safe_state_steps", "plant_rx_errors", "vcu_rx_errors",
+        for key in ("x_real_time", "plant_fallback_steps", "plant_late_commands", "vcu_safe_state_steps", "plant_rx_errors", "vcu_rx_errors",
                     "vcu_task_period_jitter_median_us", "vcu_task_period_jitter_p99_us",
                     "vcu_task_period_jitter_max_us", "vcu_task_deadline_misses",
                     "plant_frame_period_jitter_median_us", "plant_frame_period_jitter_p99_us",

@@ -15,7 +15,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="The VCU: reads plant frames, splits the torque, sends commands.")  # fmt: skip
     add_bus_arguments(p, default_bus="socketcan:vcan0")
     add_config_arguments(p)
-    p.add_argument("--peer-timeout", type=float, default=5.0, metavar="S",
+    p.add_argument("--peer-timeout", type=float, default=15.0, metavar="S",
                    help="stop with an error when the plant is silent this long")  # fmt: skip
     p.add_argument("--report", metavar="FILE", help="write the VCU's report as JSON")
     add_hil_rerun_arguments(
