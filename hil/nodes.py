@@ -124,6 +124,7 @@ class PlantNode:
         self.db = load_dbc()
         self.enc = Encoder(self.db)
         self.rx = Receiver(self.db, messages=VCU_MESSAGES)
+        self._vcu_ids = {self.enc.frame_id(n) for n in VCU_MESSAGES}
         self.plant = build_plant(cfg)
         s0 = self.plant.initial_state(cfg.soc0)  # compile the plant's kernels before step 0
         self.plant.step(s0, self.plant.sense(s0), None)
@@ -213,7 +214,6 @@ class PlantNode:
         echo = k & 0xFFFF
         got: dict[str, dict[str, float]] = {}
         arrived: set[int] = set()
-        ids = {self.enc.frame_id(n): n for n in VCU_MESSAGES}
         clock = time.monotonic
         t_start = clock()
         resend_at = t_start + 0.2
@@ -236,7 +236,7 @@ class PlantNode:
             if msg is None:
                 continue
             name = self.rx.feed(msg, vtime)
-            if msg.arbitration_id in ids:
+            if msg.arbitration_id in self._vcu_ids:
                 self._last_vcu_rx = clock()
                 if name is None:  # invalid (CRC, counter, length): counts as this step's frame
                     arrived.add(msg.arbitration_id)
@@ -315,10 +315,6 @@ class PlantNode:
                 return
             if self.rx.feed(msg, now) is not None or msg.arbitration_id in self._vcu_ids:
                 self._last_vcu_rx = now
-
-    @property
-    def _vcu_ids(self) -> set[int]:
-        return {self.enc.frame_id(n) for n in VCU_MESSAGES}
 
     def _finish(self, values: dict[str, float] | None) -> None:
         """Tell the VCU the run is over (a few DYNO_Sync END frames)."""
