@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -39,42 +37,27 @@ def run_with_reference(cfg, *, progress: bool = True, compare: bool = True) -> S
     return result
 
 
-def _start_rerun_worker(args: argparse.Namespace, out: Path):
-    """A child that imports rerun while we simulate (its import costs about as much as a run)."""
-    opts = getattr(args, "rerun", None)
-    if opts is None or not opts.enabled:
-        return None
-    opts = resolve_save(opts, out / "run.rrd")
-    spec = {"save": str(opts.save) if opts.save else None, "spawn": opts.spawn,
-            "connect": opts.connect, "recording_id": getattr(args, "rerun_recording_id", None)}  # fmt: skip
-    return subprocess.Popen([sys.executable, "-m", "hil.rerun_worker", json.dumps(spec)],
-                            stdin=subprocess.PIPE, text=True)  # fmt: skip
-
-
 def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
-    names = (cfg.cycle().name, cfg.strategy.name if cfg.plant.powertrain == "dual" else "single")
-    out = Path(args.out) if args.out else run_dir("recordings", "sim", *names)
-    out.mkdir(parents=True, exist_ok=True)
-    worker = _start_rerun_worker(args, out)
-    try:
-        result = run_with_reference(cfg, progress=not args.quiet and sys.stderr.isatty(),
-                                    compare=not args.no_compare)  # fmt: skip
-    except BaseException:
-        if worker is not None:
-            worker.communicate("")  # tells it to stop without logging
-        raise
+    result = run_with_reference(cfg, progress=not args.quiet and sys.stderr.isatty(),
+                                compare=not args.no_compare)  # fmt: skip
     s = result.summary
+    out = Path(args.out) if args.out else run_dir("recordings", "sim", s["cycle"], s["strategy"])
+    out.mkdir(parents=True, exist_ok=True)
     trace_path = out / f"trace.{args.trace_format}"
     if args.trace_format == "parquet":
         result.trace.to_parquet(trace_path, index=False)
     else:
         result.trace.to_csv(trace_path, index=False)
     write_json(out / "summary.json", {**s, "config": cfg.source})
-    if worker is not None:
-        worker.communicate(f"{trace_path}\n")
-        if worker.returncode != 0:
-            print(f"hil sim: rerun logging failed (exit {worker.returncode})", file=sys.stderr)
+    opts = getattr(args, "rerun", None)
+    if opts is not None and opts.enabled:
+        from hil.rerun_log import close_recording, log_trace, open_recording
+
+        opts = resolve_save(opts, out / "run.rrd")
+        rec = open_recording("hil", getattr(args, "rerun_recording_id", None), opts)
+        log_trace(rec, result.trace)
+        close_recording(rec)
     print(f"hil sim: {s['cycle']} / {s['strategy']} / {s['powertrain']}"
           f"{'' if s['regen'] else ' / no regen'}")  # fmt: skip
     print(format_summary(s))
