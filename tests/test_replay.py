@@ -45,7 +45,7 @@ def _copy_sample(tmp_path: Path, name: str, *, run_json: bool = True) -> Path:
     return d / "bus.log"
 
 
-def _one_error_line(code: int, capsys: pytest.CaptureFixture, *needles: str) -> str:
+def _check_one_error_line(code: int, capsys: pytest.CaptureFixture, *needles: str) -> str:
     err = capsys.readouterr().err
     assert code == 2
     assert err.count("\n") == 1 and err.startswith("error: "), err
@@ -212,9 +212,9 @@ def test_missing_run_json_needs_strategy_and_seed(
 ) -> None:
     log = _copy_sample(tmp_path, "nedc30-anlpso", run_json=False)
     code = main(["replay", str(log), "--vcu"])
-    _one_error_line(code, capsys, "no run.json beside it", "--strategy and --seed")
+    _check_one_error_line(code, capsys, "no run.json beside it", "--strategy and --seed")
     code = main(["replay", str(log), "--vcu", "--strategy", "anlpso"])
-    _one_error_line(code, capsys, "give --seed")
+    _check_one_error_line(code, capsys, "give --seed")
     code, rep, _ = _replay([str(log), "--strategy", "anlpso", "--seed", "7"], tmp_path / "r.json",
                            capsys)  # fmt: skip
     assert code == 0 and rep["identical"] is True and rep["run_json"] is None
@@ -235,16 +235,16 @@ def test_bad_log_files_exit_2(
 ) -> None:
     (tmp_path / name).write_bytes(content)
     code = main(["replay", str(tmp_path / name), "--vcu", "--strategy", "even", "--seed", "0"])
-    _one_error_line(code, capsys, name, *needles)
+    _check_one_error_line(code, capsys, name, *needles)
 
 
 def test_log_without_the_vcu_or_sync_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     log = _copy_sample(tmp_path, "nedc30-even")
     lines = log.read_text().splitlines(keepends=True)
     log.write_text("".join(ln for ln in lines if " 18" not in ln and " 19" not in ln))
-    _one_error_line(main(["replay", str(log), "--vcu"]), capsys, "no valid VCU frame")
+    _check_one_error_line(main(["replay", str(log), "--vcu"]), capsys, "no valid VCU frame")
     log.write_text("".join(ln for ln in lines if " 100#" not in ln))
-    _one_error_line(main(["replay", str(log), "--vcu"]), capsys, "no DYNO_Sync frame (0x100)")
+    _check_one_error_line(main(["replay", str(log), "--vcu"]), capsys, "no DYNO_Sync frame (0x100)")
 
 
 def test_bad_run_json_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
@@ -252,21 +252,25 @@ def test_bad_run_json_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture) -> 
     run_json = log.parent / "run.json"
     doc = json.loads(run_json.read_text())
     run_json.write_text("{not json")
-    _one_error_line(main(["replay", str(log), "--vcu"]), capsys, "run.json: line 1: not JSON")
+    _check_one_error_line(main(["replay", str(log), "--vcu"]), capsys, "run.json: line 1: not JSON")
     doc["options"]["clock"] = "realtime"
     run_json.write_text(json.dumps(doc))
-    _one_error_line(main(["replay", str(log), "--vcu"]), capsys, "options.clock is 'realtime'")
+    _check_one_error_line(
+        main(["replay", str(log), "--vcu"]), capsys, "options.clock is 'realtime'"
+    )
     doc["options"]["clock"] = "lockstep"
     doc["options"]["config"] = "/nowhere/else.toml"
     run_json.write_text(json.dumps(doc))
-    _one_error_line(main(["replay", str(log), "--vcu"]), capsys, "/nowhere/else.toml not found")
+    _check_one_error_line(
+        main(["replay", str(log), "--vcu"]), capsys, "/nowhere/else.toml not found"
+    )
 
 
 def test_options_of_the_other_mode_exit_2(capsys: pytest.CaptureFixture) -> None:
     log = str(SAMPLES / "nedc30-even" / "bus.log")
-    _one_error_line(main(["replay", log, "--bus", "virtual:x", "--seed", "1"]), capsys,
+    _check_one_error_line(main(["replay", log, "--bus", "virtual:x", "--seed", "1"]), capsys,
                     "--seed: only with --vcu")  # fmt: skip
-    _one_error_line(main(["replay", log, "--vcu", "--speed", "0"]), capsys,
+    _check_one_error_line(main(["replay", log, "--vcu", "--speed", "0"]), capsys,
                     "--speed: only with --bus")  # fmt: skip
 
 
