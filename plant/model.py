@@ -15,7 +15,7 @@ import numpy as np
 from plant.battery import Battery, BatteryParams
 from plant.brakes import BrakeParams, fallback_hydraulic
 from plant.driver import DriverCommand, DriverParams, DriverState, driver_step
-from plant.motor_map import RPM_TO_RAD_S, MotorModel, electrical_power_w
+from plant.motor_map import RPM_TO_RAD_S, MotorModel
 from plant.vehicle import KMH_PER_MPS, VehicleParams, dynamics_step
 from vcu_sim.interface import VcuInputs, VcuOutputs
 
@@ -113,8 +113,6 @@ class Plant:
         else:
             self.em1 = params.motor
             self.em2 = params.motor
-        v = params.vehicle
-        self._wheel_gain = v.final_drive_ratio / v.wheel_radius_m
 
     # -- initial state -----------------------------------------------------------------------
     def initial_state(self, soc0: float) -> PlantState:
@@ -211,15 +209,9 @@ class Plant:
             hyd_r *= scale
         n = veh.motor_speed_rpm(dyn.mean_speed_mps)
         omega = n * RPM_TO_RAD_S
-        m1 = self.em1.efficiency_map
-        pe1 = electrical_power_w(m1.speed_rpm, m1.torque_nm, m1.efficiency, n, t1)
-        eta1 = m1.eta(n, t1) if t1 != 0.0 else 0.0
-        pe1 += self.em1.drag_loss_w_per_krpm * n / 1000.0 if t1 == 0.0 else 0.0
+        pe1, eta1 = self.em1.power_and_eta(n, t1)
         if self.em2 is not None:
-            m2 = self.em2.efficiency_map
-            pe2 = electrical_power_w(m2.speed_rpm, m2.torque_nm, m2.efficiency, n, t2)
-            eta2 = m2.eta(n, t2) if t2 != 0.0 else 0.0
-            pe2 += self.em2.drag_loss_w_per_krpm * n / 1000.0 if t2 == 0.0 else 0.0
+            pe2, eta2 = self.em2.power_and_eta(n, t2)
             n2 = n
         else:
             pe2 = eta2 = n2 = 0.0

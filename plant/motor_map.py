@@ -53,15 +53,16 @@ def interp1(axis: np.ndarray, values: np.ndarray, x: float) -> float:
 
 @numba.njit(cache=True)
 def electrical_power_w(speed_axis: np.ndarray, torque_axis: np.ndarray, table: np.ndarray,
-                       speed_rpm: float, torque_nm: float) -> float:  # fmt: skip
-    """DC power of one motor (eq. 8): P = T w / eta motoring, T w eta generating; 0 at T = 0."""
+                       speed_rpm: float, torque_nm: float) -> tuple[float, float]:  # fmt: skip
+    """(DC power, efficiency) of one motor (eq. 7-8): P = T w / eta motoring, T w eta
+    generating; (0, 0) at T = 0 (an idle motor costs nothing, as in eq. 15)."""
     if torque_nm == 0.0:
-        return 0.0
+        return 0.0, 0.0
     mech = torque_nm * speed_rpm * (2.0 * np.pi / 60.0)
     eta = bilinear(speed_axis, torque_axis, table, speed_rpm, torque_nm)
     if torque_nm > 0.0:
-        return mech / eta
-    return mech * eta
+        return mech / eta, eta
+    return mech * eta, eta
 
 
 @dataclass(frozen=True)
@@ -90,7 +91,7 @@ class EfficiencyMap:
         """DC electrical power at one operating point (eq. 8)."""
         return electrical_power_w(
             self.speed_rpm, self.torque_nm, self.efficiency, speed_rpm, torque_nm
-        )
+        )[0]
 
     def eta_grid(self, speed_rpm: np.ndarray, torque_nm: np.ndarray) -> np.ndarray:
         """Vectorised efficiency for arrays of operating points (same shape)."""
@@ -135,6 +136,15 @@ class MotorModel:
     efficiency_map: EfficiencyMap
     envelope: TorqueEnvelope
     drag_loss_w_per_krpm: float = 0.0  # optional spin loss of an unpowered motor (off: paper)
+
+    def power_and_eta(self, speed_rpm: float, torque_nm: float) -> tuple[float, float]:
+        """(DC power W, efficiency) at an operating point, with the optional spin loss of an
+        unpowered motor (efficiency 0 when idle)."""
+        m = self.efficiency_map
+        p, eta = electrical_power_w(m.speed_rpm, m.torque_nm, m.efficiency, speed_rpm, torque_nm)
+        if torque_nm == 0.0:
+            p += self.drag_loss_w_per_krpm * speed_rpm / 1000.0
+        return p, eta
 
     def doubled(self) -> MotorModel:
         """A motor of double rating: the same map with its torque axis doubled (``single``)."""

@@ -10,6 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import IntEnum
 
+#: Names of the torque split strategies of the lower layer (``vcu_sim.strategies``).
+STRATEGIES = ("even", "rule", "pso", "anlpso", "optimal", "table")
+
 
 class Mode(IntEnum):
     """Operating mode chosen by the decision layer (paper Figure 6), plus the safe state."""

@@ -13,8 +13,7 @@ import numpy as np
 
 from plant.motor_map import EfficiencyMap, TorqueEnvelope
 from vcu_sim import split_kernels as k
-
-STRATEGIES = ("even", "rule", "pso", "anlpso", "optimal", "table")
+from vcu_sim.interface import STRATEGIES
 
 
 @dataclass(frozen=True)

@@ -7,18 +7,23 @@ import json
 import math
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from hil.config import RunConfig, load_config, parse_override
 from hil.errors import HilError
-from vcu_sim.strategies import STRATEGIES
+from vcu_sim.interface import STRATEGIES
+
+if TYPE_CHECKING:  # building a parser must not import the models (numba: seconds on a slow VM)
+    from hil.config import RunConfig
 
 
 def add_config_arguments(
-    p: argparse.ArgumentParser, *, strategy_default: str | None = None
+    p: argparse.ArgumentParser,
+    *,
+    strategy_default: str | None = None,
+    title: str = "configuration (defaults from the vehicle TOML)",
 ) -> None:
     """Options that pick and override the vehicle configuration (defaults: the TOML's)."""
-    g = p.add_argument_group("configuration (defaults from the vehicle TOML)")
+    g = p.add_argument_group(title)
     g.add_argument("--config", metavar="FILE", help="vehicle TOML (default: the paper's vehicle)")
     g.add_argument("--cycle", help="nedc | wltc3a | wltc3b | wltc | path to a time_s,speed_kmh CSV")
     g.add_argument("--strategy", default=strategy_default, help=" | ".join(STRATEGIES))
@@ -35,6 +40,8 @@ def add_config_arguments(
 
 def config_from_args(args: argparse.Namespace) -> RunConfig:
     """The configuration the options describe (HilError on a bad value)."""
+    from hil.config import load_config, parse_override
+
     ov: dict[str, Any] = dict(parse_override(s) for s in args.set)
     named = {
         "cycle.name": args.cycle,

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 import can
 
 from hil.bus import open_bus
+from hil.commands._common import add_config_arguments
 from hil.errors import HilError
 from hil.logdecode import Frames, read_frames
 from hil.rerun_hil import add_hil_rerun_arguments, save_frames
@@ -67,28 +68,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--report", metavar="FILE", help="--vcu: write the comparison as JSON to FILE"
     )
     add_hil_rerun_arguments(parser, default_save="LOG with .rrd for its suffix")
-    _add_config_arguments(parser)
+    add_config_arguments(parser, title="--vcu configuration (default: the run.json beside LOG)")
     parser.set_defaults(func=run)
-
-
-def _add_config_arguments(p: argparse.ArgumentParser) -> None:
-    """The options of ``hil.commands._common.add_config_arguments``, defaults from run.json.
-
-    Declared here so that building this parser does not import the models (``hil.config``
-    pulls in numba: seconds on a slow VM for a bus playback that never needs them)."""
-    g = p.add_argument_group("--vcu configuration (default: the run.json beside LOG)")
-    g.add_argument("--config", metavar="FILE", help="vehicle TOML")
-    g.add_argument("--cycle", help="cycle name or CSV (only reported: the VCU does not read it)")
-    g.add_argument("--strategy", help="torque split strategy (even, rule, anlpso, ...)")
-    g.add_argument("--powertrain", choices=("dual", "single"))
-    g.add_argument("--no-regen", action="store_true", help="hydraulic braking only")
-    g.add_argument("--soc0", type=float, metavar="SOC", help="initial SOC in [0, 1]")
-    g.add_argument("--seed", type=int, help="seed of the stochastic strategies")
-    g.add_argument("--step", type=float, metavar="S", help="simulation step in s")
-    g.add_argument("--cap", metavar="KMH", help="speed cap in km/h, or 'none'")
-    g.add_argument("--cap-method", choices=("clip", "keep-distance"))
-    g.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override any config value (repeatable), e.g. --set vcu.soc_low=0.2")  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
