@@ -1,9 +1,9 @@
 """Benchmark: what rerun logging costs (hil.rerun_log).
 
-(a) ``hil sim`` on NEDC in-process (after a warm-up run), with and without ``--rerun save``;
-    median wall time of N interleaved repeats each, and the ratio within this one run
-    (target: logging adds < 10 %). The batch path sends whole columns, one ``send_columns`` per
-    entity.
+(a) whole ``hil sim`` processes on NEDC (after a warm-up of each), without rerun, with
+    ``--rerun save`` (the native batch path, hil.rerun_native) and with ``--rerun save`` through
+    rerun's Python layer; medians of N interleaved rounds and of the per-round ratios
+    (target: logging adds < 10 %). Whole columns: one chunk per entity.
 (b) live logging of one step (``StepLogger.log_step``, all trace columns: ~27 scalars) to a
     file sink, and to a file plus a gRPC viewer proxy hosted in this process; median of N
     repeats of S steps (target: < 1 ms/step), beside the plain ``rec.log(e, rr.Scalars(v))``
@@ -15,15 +15,14 @@ Run ``python bench/bench_rerun.py [--repeats N] [--steps S] [--strategy NAME]``;
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
 import os
+import resource
 import socket
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 try:
@@ -35,52 +34,61 @@ import pandas as pd  # noqa: E402
 import rerun as rr  # noqa: E402
 
 from hil import rerun_log as rl  # noqa: E402
-from hil.cli import main as hil_main  # noqa: E402
 from hil.offline import TRACE_COLUMNS  # noqa: E402
 
 
-def _quiet(fn: Callable[[], object]) -> tuple[float, float]:
-    """Wall and process CPU time (all threads) of ``fn()``, its stdout swallowed."""
-    with contextlib.redirect_stdout(io.StringIO()):
-        t0, c0 = time.perf_counter(), time.process_time()
-        fn()
-        return time.perf_counter() - t0, time.process_time() - c0
+def _child(cmd: list[str], env: dict[str, str]) -> tuple[float, float]:
+    """Wall and CPU (user + system) seconds of one whole child process."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
 
 
 def bench_sim(repeats: int, strategy: str, tmp: Path) -> dict[str, float]:
-    """Median wall time of ``hil sim`` on NEDC without and with ``--rerun save``."""
-    base = ["sim", "--cycle", "nedc", "--strategy", strategy, "--no-compare", "--quiet"]
-
-    def plain(i: int) -> tuple[float, float]:
-        return _quiet(lambda: hil_main([*base, "--out", str(tmp / f"p{i}")]))
-
-    def saved(i: int) -> tuple[float, float]:
-        rrd = tmp / f"r{i}" / "run.rrd"
-        return _quiet(lambda: hil_main([*base, "--out", str(tmp / f"r{i}"), "--rerun", "save", str(rrd)]))  # fmt: skip
-
-    plain(-1), saved(-1)  # warm-up: imports, JIT, caches
-    t_plain, t_saved = [], []
-    for i in range(repeats):
-        t_plain.append(plain(i))
-        t_saved.append(saved(i))
-    size = (tmp / "r0" / "run.rrd").stat().st_size
-    trace = pd.read_parquet(tmp / "p0" / "trace.parquet")
+    """Whole ``hil sim`` processes on NEDC, interleaved: without rerun, with ``--rerun save``
+    (native path, warm capture cache), and with ``--rerun save`` through rerun's Python layer
+    (``HIL_RERUN_NATIVE=0``). Medians, and medians of the per-round ratios."""
+    base = [sys.executable, "-m", "hil.cli", "sim", "--cycle", "nedc", "--strategy", strategy,
+            "--no-compare", "--quiet"]  # fmt: skip
+    env = {**os.environ, "HIL_CACHE_DIR": str(tmp / "cache")}
+    variants = {
+        "plain": ([*base, "--out", str(tmp / "p")], env),
+        "native": ([*base, "--out", str(tmp / "n"), "--rerun", "save"], env),
+        "python": ([*base, "--out", str(tmp / "y"), "--rerun", "save"],
+                   {**env, "HIL_RERUN_NATIVE": "0"}),
+    }  # fmt: skip
+    for cmd, e in variants.values():  # warm-up: numba cache, rerun capture cache, page cache
+        _child(cmd, e)
+    runs: dict[str, list[tuple[float, float]]] = {k: [] for k in variants}
+    for _ in range(repeats):
+        for name, (cmd, e) in variants.items():
+            runs[name].append(_child(cmd, e))
+    out: dict[str, float] = {}
+    for name, xs in runs.items():
+        out[f"{name}_s"] = statistics.median(w for w, _ in xs)
+        out[f"{name}_cpu_s"] = statistics.median(c for _, c in xs)
+    for name in ("native", "python"):
+        out[f"{name}_ratio"] = statistics.median(
+            a[0] / b[0] for a, b in zip(runs[name], runs["plain"], strict=True)
+        )
+        out[f"{name}_cpu_ratio"] = statistics.median(
+            a[1] / b[1] for a, b in zip(runs[name], runs["plain"], strict=True)
+        )
+    trace = pd.read_parquet(tmp / "p" / "trace.parquet")
     t_part = []
-    for i in range(repeats):  # the rerun part alone: open + log_trace + close
+    for i in range(repeats):  # the rerun part alone, in this process: open + log_trace + close
         t0 = time.perf_counter()
-        rec = rl.open_recording("hil", None, rl.RerunOptions(save=tmp / f"part{i}.rrd"))
+        rec = rl.open_recording("hil", None, rl.RerunOptions(save=tmp / f"part{i}.rrd"), batch=True)
         rl.log_trace(rec, trace)
         rl.close_recording(rec)
         t_part.append(time.perf_counter() - t0)
-    return {
-        "plain_s": statistics.median(w for w, _ in t_plain),
-        "saved_s": statistics.median(w for w, _ in t_saved),
-        "plain_cpu_s": statistics.median(c for _, c in t_plain),
-        "saved_cpu_s": statistics.median(c for _, c in t_saved),
-        "part_s": statistics.median(t_part),
-        "rows": len(trace),
-        "rrd_mb": size / 1e6,
-    }
+    out["part_s"] = statistics.median(t_part)
+    out["rows"] = len(trace)
+    out["rrd_mb"] = (tmp / "n" / "run.rrd").stat().st_size / 1e6
+    return out
 
 
 def _free_port() -> int:
@@ -145,22 +153,22 @@ def main(argv: list[str] | None = None) -> int:
         file_only = bench_step(args.repeats, args.steps, tmp, grpc=False)
         with_grpc = bench_step(args.repeats, args.steps, tmp, grpc=True)
         naive = bench_step(args.repeats, args.steps, tmp, grpc=False, naive=True)
-    ratio = sim["saved_s"] / sim["plain_s"]
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"## rerun logging cost (medians of {args.repeats} repeats)\n")
     print("| measurement | value | target |")
     print("|---|---:|---|")
-    cpu_ratio = sim["saved_cpu_s"] / sim["plain_cpu_s"]
-    print(f"| (a) `hil sim` NEDC, {args.strategy}, no rerun | {sim['plain_s']:.3f} s wall,"
-          f" {sim['plain_cpu_s']:.3f} s CPU | |")  # fmt: skip
-    print(f"| (a) same with `--rerun save` ({sim['rrd_mb']:.1f} MB .rrd) | {sim['saved_s']:.3f} s"
-          f" wall, {sim['saved_cpu_s']:.3f} s CPU | |")  # fmt: skip
-    print(f"| (a) ratio with / without, wall | {ratio:.3f} ({100 * (ratio - 1):+.1f} %) | < 1.10 |")
-    print(f"| (a) ratio with / without, CPU | {cpu_ratio:.3f} ({100 * (cpu_ratio - 1):+.1f} %)"
-          " | < 1.10 |")  # fmt: skip
+    print(f"| (a) `hil sim` NEDC, {args.strategy}, no rerun (whole process) | {sim['plain_s']:.3f} s"
+          f" wall, {sim['plain_cpu_s']:.3f} s CPU | |")  # fmt: skip
+    for name, label in (("native", "`--rerun save`"),
+                        ("python", "`--rerun save`, rerun's Python layer (HIL_RERUN_NATIVE=0)")):  # fmt: skip
+        r, c = sim[f"{name}_ratio"], sim[f"{name}_cpu_ratio"]
+        target = "< 1.10" if name == "native" else ""
+        print(f"| (a) {label} ({sim['rrd_mb']:.1f} MB .rrd) | {sim[f'{name}_s']:.3f} s wall"
+              f" ({100 * (r - 1):+.1f} %), {sim[f'{name}_cpu_s']:.3f} s CPU ({100 * (c - 1):+.1f} %)"
+              f" | {target} |")  # fmt: skip
     part = sim["part_s"]
     print(f"| (a) rerun part alone: open + `log_trace` ({sim['rows']} rows) + close | {part:.3f} s"
-          f" (+{100 * part / sim['plain_s']:.1f} % of the plain run) | < 10 % |")  # fmt: skip
+          f" (+{100 * part / sim['plain_s']:.1f} % of the plain run) | |")  # fmt: skip
     for label, (wall, cpu) in (
         (f"`StepLogger.log_step`, {n_scalars} scalars, file sink", file_only),
         ("same, file + gRPC viewer proxy", with_grpc),

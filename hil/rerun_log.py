@@ -35,6 +35,8 @@ if TYPE_CHECKING:  # rerun is imported when first used: `hil --help` and option 
     import rerun as rr
     import rerun.blueprint as rrb
 
+    from hil.rerun_native import NativeRecording
+
 log = logging.getLogger(__name__)
 
 #: The timeline every series is logged on (a duration, seconds from the cycle start).
@@ -227,26 +229,30 @@ def open_recording(
     *,
     blueprint: rrb.Blueprint | None = None,
     spawn_port: int = DEFAULT_PORT,
-) -> rr.RecordingStream:
+    batch: bool = False,
+) -> rr.RecordingStream | NativeRecording:
     """A non-global recording streaming to every sink in ``options`` (file, spawned viewer,
     viewer URL) with ``blueprint`` (default :func:`default_blueprint`) sent along.
 
     A viewer that cannot be reached (or spawned) is one warning; the run goes on with the other
-    sinks. With no sink at all the returned stream is disabled (logging is a no-op)."""
+    sinks. With no sink at all the returned stream is disabled (logging is a no-op).
+
+    ``batch=True`` (a caller that only uses :func:`log_trace` and :func:`close_recording`) with
+    the default blueprint and no ``spawn`` returns a :class:`hil.rerun_native.NativeRecording`
+    when :func:`hil.rerun_native.available`: the same file without importing rerun's Python
+    layer."""
+    recording_id = recording_id or new_recording_id()
+    if batch and blueprint is None and not options.spawn:
+        from hil import rerun_native
+
+        if rerun_native.available():
+            return _open_native(app_id, recording_id, options)
     import rerun as rr
 
-    recording_id = recording_id or new_recording_id()
     rec = rr.RecordingStream(app_id, recording_id=recording_id)
     sinks: list[rr.FileSink | rr.GrpcSink] = []
     if options.save is not None:
-        path = Path(options.save)
-        if path.suffix != ".rrd":
-            raise HilError(f"--rerun save: {path} should end in .rrd")
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise HilError(f"--rerun save: cannot create {path.parent}: {exc}") from None
-        sinks.append(rr.FileSink(path))
+        sinks.append(rr.FileSink(_save_path(options.save)))
     urls: list[str] = []
     if options.spawn:
         url = f"rerun+http://127.0.0.1:{spawn_port}/proxy"
@@ -266,28 +272,66 @@ def open_recording(
             urls.append(url)
         else:
             log.warning("rerun: %s; going on without it", problem)
-    if options.connect is not None:
-        url = normalize_url(options.connect)
-        if _reachable(url):
-            if url not in urls:
-                urls.append(url)
-        else:
-            log.warning("rerun: no viewer reachable at %s; going on without it", url)
+    url = _connect_url(options)
+    if url is not None and url not in urls:
+        urls.append(url)
     sinks.extend(rr.GrpcSink(u) for u in urls)
     if not sinks:
         return rr.RecordingStream(app_id, recording_id=recording_id, default_enabled=False)
     bp = blueprint if blueprint is not None else default_blueprint()
     rec.set_sinks(*sinks, default_blueprint=bp)
     log_series_styles(rec)
-    log.info(
-        "rerun: recording %s -> %s",
-        recording_id,
-        ", ".join([str(options.save)] * (options.save is not None) + urls),
-    )
+    _log_opened(recording_id, options, urls)
     return rec
 
 
-def close_recording(rec: rr.RecordingStream, timeout_s: float = 10.0) -> None:
+def _save_path(path: Path) -> Path:
+    """``--rerun save``'s file, its folder created; :class:`HilError` if it cannot be."""
+    path = Path(path)
+    if path.suffix != ".rrd":
+        raise HilError(f"--rerun save: {path} should end in .rrd")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise HilError(f"--rerun save: cannot create {path.parent}: {exc}") from None
+    return path
+
+
+def _connect_url(options: RerunOptions) -> str | None:
+    """``--rerun connect``'s URL when a viewer listens there, else None (one warning)."""
+    if options.connect is None:
+        return None
+    url = normalize_url(options.connect)
+    if _reachable(url):
+        return url
+    log.warning("rerun: no viewer reachable at %s; going on without it", url)
+    return None
+
+
+def _log_opened(recording_id: str, options: RerunOptions, urls: Sequence[str]) -> None:
+    sinks = [str(options.save)] * (options.save is not None) + list(urls)
+    log.info("rerun: recording %s -> %s", recording_id, ", ".join(sinks))
+
+
+def _open_native(app_id: str, recording_id: str, options: RerunOptions) -> NativeRecording:
+    """:func:`open_recording` for batch callers, through :mod:`hil.rerun_native`."""
+    from hil import rerun_native
+
+    save = _save_path(options.save) if options.save is not None else None
+    url = _connect_url(options)
+    urls = [url] if url is not None else []
+    messages = rerun_native.cached_messages(
+        app_id, (TIMELINE, BLUEPRINT_VIEWS, CHANNELS), default_blueprint, log_series_styles
+    )
+    rec = rerun_native.NativeRecording(
+        app_id, recording_id, save=save, urls=urls, messages=messages
+    )
+    if rec.is_enabled():
+        _log_opened(recording_id, options, urls)
+    return rec
+
+
+def close_recording(rec: rr.RecordingStream | NativeRecording, timeout_s: float = 10.0) -> None:
     """Flush everything to the sinks and close them (the ``.rrd`` footer gets written)."""
     try:
         rec.flush(timeout_sec=timeout_s)
@@ -363,32 +407,35 @@ def log_series_styles(rec: rr.RecordingStream) -> None:
 # logging
 
 
-def log_trace(rec: rr.RecordingStream, trace: pd.DataFrame, *, time_column: str = "time_s") -> int:
-    """Send every known column of ``trace`` as one ``send_columns`` call per entity; NaNs are
-    left out. Returns the number of entities sent."""
-    import rerun as rr
-
+def log_trace(
+    rec: rr.RecordingStream | NativeRecording, trace: pd.DataFrame, *, time_column: str = "time_s"
+) -> int:
+    """Send every known column of ``trace`` as one chunk per entity (``send_columns``, or
+    :meth:`NativeRecording.send_scalars`); NaNs are left out. Returns the number of entities
+    sent."""
     if time_column not in trace.columns:
         raise HilError(
             f"rerun trace: no {time_column!r} column; found {', '.join(map(str, trace.columns))}"
         )
+    send = getattr(rec, "send_scalars", None)
+    if send is None:  # a rerun RecordingStream
+        import rerun as rr
+
+        def send(entity: str, timeline: str, t: np.ndarray, v: np.ndarray) -> None:
+            index = [rr.TimeColumn(timeline, duration=t)]
+            rec.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=v))
+
     t = np.asarray(trace[time_column], dtype=np.float64)
     t_ok = np.isfinite(t)
-    full_index = [rr.TimeColumn(TIMELINE, duration=t[t_ok])]  # shared by NaN-free columns
     sent = 0
     for column, entity in TRACE_ENTITIES.items():
         if column not in trace.columns:
             continue
         values = np.asarray(trace[column], dtype=np.float64)
         keep = np.isfinite(values) & t_ok
-        if not keep.any():
-            continue
-        if np.array_equal(keep, t_ok):
-            index = full_index
-        else:
-            index = [rr.TimeColumn(TIMELINE, duration=t[keep])]
-        rec.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=values[keep]))
-        sent += 1
+        if keep.any():
+            send(entity, TIMELINE, t[keep], values[keep])
+            sent += 1
     return sent
 
 

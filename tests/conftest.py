@@ -13,6 +13,7 @@ from __future__ import annotations
 import functools
 import os
 import socket
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -77,3 +78,7 @@ def vcan_channel() -> str:
 # host compiles are loaded from numba's cache inside scripts/vcan-vm instead of being recompiled
 # there (minutes under TCG). Set before any test imports numba; children inherit it.
 os.environ.setdefault("NUMBA_CPU_NAME", "generic")
+
+
+# --- a private cache for the rerun native path (hil.rerun_native), not the user's ~/.cache ----
+os.environ.setdefault("HIL_CACHE_DIR", tempfile.mkdtemp(prefix="hil-test-cache-"))

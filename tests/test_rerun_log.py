@@ -79,10 +79,15 @@ def test_blueprint_views_show_the_brief_entities():
     assert isinstance(rl.default_blueprint(), rr.blueprint.Blueprint)
 
 
-def test_log_trace_round_trip(tmp_path: Path):
+BATCH = pytest.mark.parametrize("batch", [False, True], ids=["python", "native"])
+
+
+@BATCH
+def test_log_trace_round_trip(tmp_path: Path, batch: bool):
     trace = synthetic_trace()
     path = tmp_path / "run.rrd"
-    rec = rl.open_recording("hil_test", "rt-1", rl.RerunOptions(save=path))
+    rec = rl.open_recording("hil_test", "rt-1", rl.RerunOptions(save=path), batch=batch)
+    assert isinstance(rec, rr.RecordingStream) != batch
     assert rl.log_trace(rec, trace) == len(TRACE_COLUMNS) - 1
     rl.close_recording(rec)
     assert path.stat().st_size > 10_000
@@ -100,9 +105,10 @@ def test_log_trace_round_trip(tmp_path: Path):
     assert everything["vcu/mode"].to_numpy() == pytest.approx(trace["mode"].to_numpy())
 
 
-def test_rrd_carries_the_blueprint(tmp_path: Path):
+@BATCH
+def test_rrd_carries_the_blueprint(tmp_path: Path, batch: bool):
     path = tmp_path / "bp.rrd"
-    rec = rl.open_recording("hil_test", "bp-1", rl.RerunOptions(save=path))
+    rec = rl.open_recording("hil_test", "bp-1", rl.RerunOptions(save=path), batch=batch)
     rl.log_trace(rec, synthetic_trace(50))
     rl.close_recording(rec)
     out = subprocess.run(
@@ -113,13 +119,17 @@ def test_rrd_carries_the_blueprint(tmp_path: Path):
     ).stdout
     assert "Blueprint" in out and "Recording" in out
     assert "Torque split alpha" in out and rl.TIMELINE in out
+    for tab, title, _ in rl.BLUEPRINT_VIEWS:  # every view and tab, and the series labels
+        assert tab in out and title in out, title
+    assert "EM1 (rear) [Nm]" in out and "SOC (dyno)" in out
 
 
-def test_log_trace_leaves_nan_out_and_needs_time(tmp_path: Path):
+@BATCH
+def test_log_trace_leaves_nan_out_and_needs_time(tmp_path: Path, batch: bool):
     trace = synthetic_trace(20)
     trace.loc[5:9, "alpha"] = np.nan
     path = tmp_path / "nan.rrd"
-    rec = rl.open_recording("hil_test", "nan-1", rl.RerunOptions(save=path))
+    rec = rl.open_recording("hil_test", "nan-1", rl.RerunOptions(save=path), batch=batch)
     rl.log_trace(rec, trace)
     rl.close_recording(rec)
     back = rl.read_rrd(path, ["vcu/alpha"])

@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
         from hil.rerun_log import close_recording, log_trace, open_recording
 
         opts = resolve_save(opts, out / "run.rrd")
-        rec = open_recording("hil", getattr(args, "rerun_recording_id", None), opts)
+        rec = open_recording("hil", getattr(args, "rerun_recording_id", None), opts, batch=True)
         log_trace(rec, result.trace)
         close_recording(rec)
     print(f"hil sim: {s['cycle']} / {s['strategy']} / {s['powertrain']}"

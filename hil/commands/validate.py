@@ -179,7 +179,7 @@ def run(args: argparse.Namespace) -> int:
     if opts.enabled:
         from hil.rerun_log import close_recording, log_trace, open_recording
 
-        rec = open_recording("hil", None, opts)
+        rec = open_recording("hil", None, opts, batch=True)
         log_trace(rec, result.trace)
         log_trace(rec, dyno.to_frame())
         close_recording(rec)
