@@ -61,12 +61,12 @@ class Channel:
 _GREY, _BLUE, _ORANGE = (150, 150, 150), (31, 119, 180), (255, 127, 14)
 _RED, _GREEN, _BLACK, _PURPLE = (214, 39, 40), (44, 160, 44), (30, 30, 30), (148, 103, 189)
 
-#: The single source: trace column -> entity path (+ label, colour). Dyno series have their own
-#: column names (``*_dyno*``), put beside the simulated ones so one view overlays both.
+#: The single source: trace column -> entity path (+ label, colour). Measured dynamometer series
+#: (columns ``*_dyno*``) live under ``dyno/``; the blueprint overlays each on its simulated twin.
 CHANNELS: tuple[Channel, ...] = (
     Channel("speed_desired_kmh", "vehicle/speed/desired", "desired [km/h]", _GREY),
     Channel("speed_kmh", "vehicle/speed/actual", "actual (sim) [km/h]", _BLUE),
-    Channel("speed_dyno_kmh", "vehicle/speed/dyno", "dyno [km/h]", _ORANGE),
+    Channel("speed_dyno_kmh", "dyno/speed", "dyno [km/h]", _ORANGE),
     Channel("distance_m", "vehicle/distance", "distance [m]", _BLUE),
     Channel("accel_pedal", "driver/accel_pedal", "accel pedal [0..1]", _GREEN),
     Channel("brake_cmd", "driver/brake_cmd", "brake cmd [0..1]", _RED),
@@ -89,11 +89,11 @@ CHANNELS: tuple[Channel, ...] = (
     Channel("hyd_brake_front_nm", "brakes/hyd_front", "hydraulic front [Nm]", _GREEN),
     Channel("hyd_brake_rear_nm", "brakes/hyd_rear", "hydraulic rear [Nm]", _RED),
     Channel("soc", "battery/soc", "SOC (sim)", _BLUE),
-    Channel("soc_dyno", "battery/soc_dyno", "SOC (dyno)", _ORANGE),
+    Channel("soc_dyno", "dyno/soc", "SOC (dyno)", _ORANGE),
     Channel("battery_current_a", "battery/current", "current (sim) [A]", _BLUE),
-    Channel("battery_current_dyno_a", "battery/current_dyno", "current (dyno) [A]", _ORANGE),
+    Channel("battery_current_dyno_a", "dyno/current", "current (dyno) [A]", _ORANGE),
     Channel("battery_voltage_v", "battery/voltage", "voltage (sim) [V]", _BLUE),
-    Channel("battery_voltage_dyno_v", "battery/voltage_dyno", "voltage (dyno) [V]", _ORANGE),
+    Channel("battery_voltage_dyno_v", "dyno/voltage", "voltage (dyno) [V]", _ORANGE),
     Channel("battery_power_kw", "battery/power", "chemical power [kW]", _BLUE),
 )
 
@@ -352,16 +352,16 @@ def _view(name: str, entities: Iterable[str]) -> rrb.TimeSeriesView:
 
 #: The default blueprint's views: (tab, view title, entity paths), read at a glance.
 BLUEPRINT_VIEWS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
-    ("Overview", "Speed: desired / sim / dyno", ("vehicle/speed/**",)),
+    ("Overview", "Speed: desired / sim / dyno", ("vehicle/speed/**", "dyno/speed")),
     ("Overview", "Torque split alpha", ("vcu/alpha",)),
     ("Overview", "Motor torque vs demand", ("em1/torque", "em2/torque", "vcu/drive_torque_demand")),
-    ("Overview", "SOC: sim / dyno", ("battery/soc", "battery/soc_dyno")),
+    ("Overview", "SOC: sim / dyno", ("battery/soc", "dyno/soc")),
     ("Overview", "Motor efficiency", ("em1/efficiency", "em2/efficiency")),
     ("Overview", "Losses", ("em1/loss", "em2/loss", "brakes/friction_power")),
     ("Overview", "VCU mode", ("vcu/mode",)),
     ("Overview", "Driver", ("driver/accel_pedal", "driver/brake_cmd")),
-    ("Battery, brakes, VCU", "Battery current", ("battery/current", "battery/current_dyno")),
-    ("Battery, brakes, VCU", "Battery voltage", ("battery/voltage", "battery/voltage_dyno")),
+    ("Battery, brakes, VCU", "Battery current", ("battery/current", "dyno/current")),
+    ("Battery, brakes, VCU", "Battery voltage", ("battery/voltage", "dyno/voltage")),
     ("Battery, brakes, VCU", "Power", ("battery/power", "em1/power", "em2/power")),
     ("Battery, brakes, VCU", "Motor speed", ("em1/speed", "em2/speed")),
     (

@@ -403,9 +403,9 @@ def test_validate_command_on_the_sample(tmp_path: Path, capsys):
     assert abs(res["energy_error_pct"]) < 3.0
     assert res["energy_method"] == "∫U·I dt"
     assert res["overlap_s"] == pytest.approx(1178.9)
-    back = read_rrd(rrd, ["vehicle/speed/dyno", "battery/soc_dyno", "vcu/alpha"])
-    assert int(back["vehicle/speed/dyno"].notna().sum()) == 1180
-    assert int(back["battery/soc_dyno"].notna().sum()) == 1180
+    back = read_rrd(rrd, ["dyno/speed", "dyno/soc", "vcu/alpha"])
+    assert int(back["dyno/speed"].notna().sum()) == 1180
+    assert int(back["dyno/soc"].notna().sum()) == 1180
     assert int(back["vcu/alpha"].notna().sum()) == 11790
 
 

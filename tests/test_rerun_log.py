@@ -27,10 +27,10 @@ TRACE_COLUMNS = (
 ).split(", ")
 
 BRIEF_ENTITIES = (
-    "vehicle/speed/desired vehicle/speed/actual vehicle/speed/dyno driver/accel_pedal "
+    "vehicle/speed/desired vehicle/speed/actual dyno/speed driver/accel_pedal "
     "driver/brake_cmd vcu/alpha vcu/mode vcu/drive_torque_demand vcu/brake_torque_demand "
     "vcu/compute_us em1/torque em2/torque em1/speed em2/speed em1/efficiency em2/efficiency "
-    "em1/loss em2/loss brakes/friction_power battery/soc battery/soc_dyno battery/current "
+    "em1/loss em2/loss brakes/friction_power battery/soc dyno/soc battery/current "
     "battery/voltage battery/power"
 ).split()
 
@@ -62,8 +62,8 @@ def test_entity_table_covers_trace_and_brief():
     assert set(BRIEF_ENTITIES) <= set(rl.TRACE_ENTITIES.values())
     assert len(set(rl.TRACE_ENTITIES.values())) == len(rl.TRACE_ENTITIES) == len(rl.CHANNELS)
     assert rl.TRACE_ENTITIES["alpha"] == "vcu/alpha"
-    assert rl.TRACE_ENTITIES["speed_dyno_kmh"] == "vehicle/speed/dyno"
-    assert rl.TRACE_ENTITIES["soc_dyno"] == "battery/soc_dyno"
+    assert rl.TRACE_ENTITIES["speed_dyno_kmh"] == "dyno/speed"
+    assert rl.TRACE_ENTITIES["soc_dyno"] == "dyno/soc"
 
 
 def test_blueprint_views_show_the_brief_entities():

@@ -3,7 +3,7 @@
 The paper's case (section 4.2): ``hil validate --dyno FILE --cycle nedc --strategy even --no-regen
 --soc0 0.9``. Writes ``REPORT-validation.md``, ``validation.json`` and ``validation.png`` (speed
 and SOC overlays), and with ``--rerun`` logs the simulation and the dyno series into one recording
-(``vehicle/speed/dyno``, ``battery/soc_dyno`` beside the simulated ones).
+(``dyno/speed``, ``dyno/soc``, ...; the default blueprint overlays them on the simulated ones).
 """
 
 from __future__ import annotations
