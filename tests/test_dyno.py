@@ -384,9 +384,9 @@ def test_validate_command_on_the_sample(tmp_path: Path, capsys):
     from hil.cli import main
     from hil.rerun_log import read_rrd
 
-    rrd = tmp_path / "val.rrd"
+    rrd = tmp_path / "run.rrd"  # `--rerun save` without a path: the run's --out folder
     argv = ["validate", "--dyno", str(SAMPLE), "--cycle", "nedc", "--strategy", "even"]
-    argv += ["--no-regen", "--soc0", "0.9", "--out", str(tmp_path), "--rerun", "save", str(rrd)]
+    argv += ["--no-regen", "--soc0", "0.9", "--out", str(tmp_path), "--rerun", "save"]
     assert main(argv) == 0
     printed = capsys.readouterr().out
     assert "| dyno vs simulation |" in printed and "84.87 %" in printed  # the paper's number
@@ -407,6 +407,7 @@ def test_validate_command_on_the_sample(tmp_path: Path, capsys):
     assert int(back["dyno/speed"].notna().sum()) == 1180
     assert int(back["dyno/soc"].notna().sum()) == 1180
     assert int(back["vcu/alpha"].notna().sum()) == 11790
+    np.testing.assert_allclose(back["dyno/soc"].dropna().iloc[-1], 0.848, atol=1e-9)
 
 
 def test_validate_command_bad_map_is_one_line(tmp_path: Path, capsys):

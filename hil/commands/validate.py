@@ -17,7 +17,7 @@ import pandas as pd
 
 from hil.commands._common import add_config_arguments, config_from_args, run_dir, write_json
 from hil.dyno import DynoData, ValidationReport, load_dyno, load_map_file, parse_mapping, validate
-from hil.rerun_log import add_rerun_arguments
+from hil.rerun_hil import add_hil_rerun_arguments, resolve_save
 
 log = logging.getLogger(__name__)
 
@@ -70,7 +70,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-offset", action="store_true", help="do not estimate a time offset")
     p.add_argument("--out", metavar="DIR", help="output folder (default: recordings/<run-id>)")
     add_config_arguments(p, strategy_default="even")
-    add_rerun_arguments(p)
+    add_hil_rerun_arguments(p, default_save="<out>/run.rrd")
     p.set_defaults(func=run)
 
 
@@ -175,11 +175,11 @@ def run(args: argparse.Namespace) -> int:
     write_json(out / "validation.json", {**report.to_dict(), "simulation": s})
     png = plot_validation(result.trace, dyno, report, out / "validation.png")
 
-    opts = args.rerun
+    opts = resolve_save(args.rerun, out / "run.rrd")
     if opts.enabled:
         from hil.rerun_log import close_recording, log_trace, open_recording
 
-        rec = open_recording("hil", None, opts, batch=True)
+        rec = open_recording("hil", args.rerun_recording_id, opts, batch=True)
         log_trace(rec, result.trace)
         log_trace(rec, dyno.to_frame())
         close_recording(rec)
