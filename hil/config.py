@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import copy
 import tomllib
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +40,9 @@ class RunConfig:
     cycle_name: str
     speed_cap_kmh: float | None
     cap_method: str
+    #: The ``{"section.key": value}`` applied to the TOML at ``source`` (run.json records them,
+    #: so a replay rebuilds this configuration).
+    overrides: dict[str, Any] = field(default_factory=dict)
 
     @property
     def dt_s(self) -> float:
@@ -47,7 +50,8 @@ class RunConfig:
 
     def with_overrides(self, overrides: dict[str, Any]) -> RunConfig:
         """A new configuration with ``{"section.key": value}`` applied."""
-        return build_config(apply_overrides(self.raw, overrides), self.source)
+        merged = {**self.overrides, **overrides}
+        return build_config(apply_overrides(self.raw, overrides), self.source, merged)
 
     def cycle(self) -> Cycle:
         """The configured cycle, capped as configured."""
@@ -79,7 +83,8 @@ def load_config(
         raw = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise HilError(f"config file {p}: not valid TOML ({exc})") from None
-    return build_config(apply_overrides(raw, overrides or {}), str(p))
+    overrides = dict(overrides or {})
+    return build_config(apply_overrides(raw, overrides), str(p), overrides)
 
 
 def parse_override(text: str) -> tuple[str, Any]:
@@ -158,7 +163,9 @@ NONNEG = (0.0, None, False)
 FRACTION = (0.0, 1.0, False)
 
 
-def build_config(raw: dict[str, Any], source: str = "<dict>") -> RunConfig:
+def build_config(
+    raw: dict[str, Any], source: str = "<dict>", overrides: dict[str, Any] | None = None
+) -> RunConfig:
     """Check every value and build the model dataclasses."""
     sim = _section(raw, "simulation")
     dt = _num(sim, "simulation", "step_s", 0.0, 10.0, lo_open=True)
@@ -274,9 +281,8 @@ def build_config(raw: dict[str, Any], source: str = "<dict>") -> RunConfig:
         raise HilError(
             f"config cycle.cap_method: unknown {method!r}, expected clip or keep-distance"
         )
-    return RunConfig(
-        raw, source, plant, vcu, strategy, soc0, str(cyc.get("name", "nedc")), cap_v, method
-    )
+    return RunConfig(raw, source, plant, vcu, strategy, soc0, str(cyc.get("name", "nedc")),
+                     cap_v, method, dict(overrides or {}))  # fmt: skip
 
 
 def _veh_range(name: str) -> tuple:

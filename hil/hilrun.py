@@ -82,6 +82,7 @@ def _run_info(cfg: RunConfig, out: Path, clock: str, bus: BusSpec, rec: Recorder
             "regen": cfg.vcu.regen_enabled,
             "soc0": cfg.soc0,
             "step_s": cfg.dt_s,
+            "overrides": cfg.overrides,  # every --set, --cap, ... applied to the TOML
         },  # fmt: skip
         bus_log=rec.path.name if rec else None,
     )

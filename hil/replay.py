@@ -526,7 +526,10 @@ def _recorded_settings(doc: Mapping[str, Any], run_json: Path) -> dict[str, Any]
         "soc0": opts.get("soc0"),
         "step": opts.get("step_s"),
     }
-    return {k: v for k, v in found.items() if v is not None}
+    overrides = opts.get("overrides") or {}
+    if not isinstance(overrides, dict):
+        raise HilError(f"run info {run_json}: options.overrides: expected an object")
+    return {k: v for k, v in found.items() if v is not None} | {"overrides": overrides}
 
 
 def _resolve_config_path(text: str, run_json: Path) -> Path:
@@ -579,7 +582,9 @@ def config_for_log(
             cfg_path = _resolve_config_path(text, run_json)
         else:
             cfg_path = Path(text)
-    ov: dict[str, Any] = dict(parse_override(s) for s in sets or [])
+    # the run's own overrides (its --set, --cap, ...), then this command line's on top
+    ov: dict[str, Any] = dict(recorded.get("overrides", {}))
+    ov.update(parse_override(s) for s in sets or [])
     named = {
         "cycle.name": settings.get("cycle"),
         "strategy.name": settings.get("strategy"),

@@ -326,3 +326,26 @@ def test_log_bus_feeds_the_plant_side_and_ends_the_run() -> None:
     bus.send(got[0])
     assert bus.sent[-1][0] == cut - 1
     bus.shutdown()
+
+
+def test_run_json_carries_set_and_cap_so_a_replay_needs_no_options(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """run.json records every override of the run (--set, --cap, ...): the bare replay is exact,
+    and the same log replayed without them differs (they matter)."""
+    out = tmp_path / "run"
+    argv = ["run", "--threads", "--bus", "virtual:ov", "--cycle", str(SAMPLES / "nedc30.csv"),
+            "--strategy", "rule", "--set", "strategy.t_switch_nm=40", "--cap", "10",
+            "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    capsys.readouterr()
+    doc = json.loads((out / "run.json").read_text())
+    assert doc["options"]["overrides"]["strategy.t_switch_nm"] == 40
+    assert doc["options"]["overrides"]["cycle.speed_cap_kmh"] == 10.0
+    code, rep, _ = _replay([str(out / "bus.log")], tmp_path / "r.json", capsys)
+    assert code == 0 and rep["identical"] is True
+
+    del doc["options"]["overrides"]  # a run.json of before: the TOML's t_switch and cap
+    (out / "run.json").write_text(json.dumps(doc))
+    code, rep, _ = _replay([str(out / "bus.log")], tmp_path / "r2.json", capsys)
+    assert code == 1 and rep["identical"] is False
