@@ -153,27 +153,48 @@ def _record_all(bus_spec: BusSpec, recorder: Recorder) -> can.Notifier:
 
 
 def run_vcu(cfg: RunConfig, bus_spec: BusSpec, clock: str, *, stop: threading.Event | None = None,
-            rerun: HilRerun | None = None, **kw: Any) -> tuple[int, dict[str, Any]]:  # fmt: skip
+            rerun: HilRerun | None = None, out: Path | None = None, record: str | None = None,
+            **kw: Any) -> tuple[int, dict[str, Any]]:  # fmt: skip
     """The VCU side alone on a bus until the plant says the run is over. With ``rerun``, its
-    steps are logged live (costs in the report, ``rerun_vcu_*``)."""
+    steps are logged live (costs in the report, ``rerun_vcu_*``). With ``record`` (a log format)
+    every frame on the bus goes to ``out`` with a run.json, as the plant side records."""
     from hil.rerun_hil import attach
 
+    if record and out is None:
+        raise HilError("hil vcu --record: needs an output folder (--out)")
+    recorder = Recorder(out, record) if record else None
+    info = _run_info(cfg, out, clock, bus_spec, recorder) if recorder is not None else None
+    if info is not None:
+        info.status = "running"
+        info.write()
     bus = open_bus(bus_spec)
     node = VcuNode(cfg, bus, clock=clock, stop=stop, **kw)
     live = attach(node, rerun)
+    notifier = _record_all(bus_spec, recorder) if recorder is not None else None
+    code, rep, reason = EXIT_OK, {}, None
     try:
         rep = node.run()
-        return EXIT_OK, ({**rep, **live.close()} if live is not None else rep)
+        if live is not None:
+            rep = {**rep, **live.close()}
     except PeerLost as exc:
         print(f"vcu: {exc}; commanding zero torque and stopping", file=sys.stderr)
-        return EXIT_PEER_LOST, node.report(0.0)
+        code, rep, reason = EXIT_PEER_LOST, node.report(0.0), f"peer died: {exc}"
     except Stopped:
         print(f"vcu: stopped after {node.steps} steps", file=sys.stderr)
-        return EXIT_INTERRUPTED, node.report(0.0)
+        code, rep, reason = EXIT_INTERRUPTED, node.report(0.0), "stopped"
     finally:
         if live is not None:
             live.close()
+        if notifier is not None:
+            notifier.stop()
+        if recorder is not None:
+            recorder.stop()
         bus.shutdown()
+        if info is not None:
+            info.status = "completed" if code == EXIT_OK else "interrupted"
+            info.reason, info.summary = reason, rep
+            info.write()
+    return code, rep
 
 
 def run_threads(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path, *, record: str | None = "log",

@@ -453,3 +453,40 @@ def test_run_info_written_field_by_field_is_complete(tmp_path: Path) -> None:
     info.write()
     doc = read_run_info(tmp_path)
     assert doc["ended"] >= doc["started"] and doc["reason"].startswith("peer died")
+
+
+def test_hil_vcu_records_what_it_sees_and_the_log_replays(tmp_path: Path, capsys) -> None:
+    """``hil vcu --record``: the VCU side alone records the bus (both sides' frames) with a
+    run.json; the log holds the plant run's frames and replays exactly against the VCU."""
+    from hil.bus import parse_bus_spec
+    from hil.cli import main
+    from hil.config import load_config
+    from hil.hilrun import run_plant
+
+    cycle = ROOT / "recordings" / "samples" / "nedc30.csv"
+    channel = f"virtual:vrec{time.monotonic_ns()}"
+    cfg = load_config(overrides={"cycle.name": str(cycle), "strategy.name": "rule"})
+    result: dict = {}
+
+    def plant() -> None:
+        time.sleep(0.5)  # the VCU (main thread) is listening first
+        result["plant"] = run_plant(cfg, parse_bus_spec(channel), "lockstep", tmp_path / "plant")
+
+    t = threading.Thread(target=plant, daemon=True)
+    t.start()
+    out = tmp_path / "vcu"
+    code = main(["vcu", "--bus", channel, "--cycle", str(cycle), "--strategy", "rule",
+                 "--record", "--out", str(out), "--report", str(tmp_path / "vcu.json")])  # fmt: skip
+    t.join(timeout=60)
+    assert code == 0 and result["plant"][0] == 0
+    assert f"vcu: recorded to {out}" in capsys.readouterr().out
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "completed" and info["bus_log"] == "bus.log"
+    vcu_steps = json.loads((tmp_path / "vcu.json").read_text())["vcu_steps"]
+    assert info["summary"]["vcu_steps"] == vcu_steps >= 300
+    frames = read_frames(out / "bus.log")
+    ids = set(frames.can_id.tolist())
+    assert {0x100} <= ids and len(ids) >= 10  # DYNO_Sync and the other plant and VCU frames
+    assert len(frames) >= 300 * 13
+    code = main(["replay", str(out / "bus.log"), "--vcu", "--report", str(tmp_path / "r.json")])
+    assert code == 0 and json.loads((tmp_path / "r.json").read_text())["identical"] is True

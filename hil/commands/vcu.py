@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from hil.commands._common import add_config_arguments, config_from_args, write_json
+from hil.commands._common import add_config_arguments, config_from_args, run_dir, write_json
 from hil.commands.plant import add_bus_arguments
 from hil.rerun_hil import add_hil_rerun_arguments, side_rerun
 
@@ -18,6 +18,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--peer-timeout", type=float, default=15.0, metavar="S",
                    help="stop with an error when the plant is silent this long")  # fmt: skip
     p.add_argument("--report", metavar="FILE", help="write the VCU's report as JSON")
+    p.add_argument("--record", nargs="?", const="log", metavar="FMT",
+                   help="record every frame on the bus (log, asc, blf, csv, trc, mf4) with a "
+                   "run.json, into --out")  # fmt: skip
+    p.add_argument("--out", metavar="DIR",
+                   help="folder of --record (default: recordings/<run-id>)")  # fmt: skip
     add_hil_rerun_arguments(
         p, default_save="vcu.rrd beside --report, else recordings/vcu-<time>.rrd"
     )
@@ -32,7 +37,14 @@ def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
     spec = parse_bus_spec(args.bus)
     check_bus_usable(spec)
-    rrd = Path(args.report).parent / "vcu.rrd" if args.report else default_save_path("vcu")
+    out = None
+    if args.record:
+        out = Path(args.out) if args.out else run_dir("recordings", "vcu", cfg.cycle_name,
+                                                      cfg.strategy.name)  # fmt: skip
+    if args.report:
+        rrd = Path(args.report).parent / "vcu.rrd"
+    else:
+        rrd = out / "vcu.rrd" if out is not None else default_save_path("vcu")
     with StopOnSignal() as sig:
         code, rep = run_vcu(
             cfg,
@@ -41,12 +53,16 @@ def run(args: argparse.Namespace) -> int:
             stop=sig.event,
             peer_timeout_s=args.peer_timeout,
             rerun=side_rerun("vcu", args.rerun, args.rerun_recording_id, rrd),
+            out=out,
+            record=args.record,
         )
     if sig.reason:
         print(f"vcu: stopped by {sig.reason}")
     rep["vcu_exit"] = code
     if args.report:
         write_json(Path(args.report), rep)
+    if out is not None:
+        print(f"vcu: recorded to {out}")
     print(
         "vcu: "
         + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in rep.items())
