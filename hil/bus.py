@@ -20,6 +20,10 @@ import can
 
 from hil.errors import HilError
 
+#: How the two sides keep time: ``lockstep`` (the plant is the time master, the VCU steps on
+#: DYNO_Sync) or ``realtime`` (each side on its own monotonic deadlines).
+CLOCKS = ("lockstep", "realtime")
+
 __all__ = [
     "BusSpec",
     "kernel_has_can",

@@ -20,6 +20,7 @@ from typing import Any
 import can
 import numpy as np
 
+from hil.bus import CLOCKS
 from hil.codec import Encoder, Receiver, fill_dataclass, load_dbc
 from hil.config import RunConfig
 from hil.offline import build_plant, build_vcu, records_to_trace, summarize
@@ -41,7 +42,6 @@ VCU_INPUT_MESSAGES = ("DYNO_Driver", "MCU1_Status", "MCU1_Limits", "MCU2_Status"
 STEP_ECHO = {"VCU_TorqueCmd": "torque_cmd_step", "VCU_BrakeCmd": "brake_cmd_step",
              "VCU_Status": None, "VCU_Demand": "status_step"}  # fmt: skip
 RUN, END = 0, 1
-CLOCKS = ("lockstep", "realtime")
 
 
 class PeerLost(Exception):  # noqa: N818 - a run outcome
@@ -421,6 +421,16 @@ class VcuNode:
         echo = k & 0xFFFF
         v.update(torque_cmd_step=echo, brake_cmd_step=echo, status_step=echo, vcu_compute_us=us)
         return v
+
+    def feed(self, msg: can.Message, now_s: float) -> str | None:
+        """Hand one received frame to the VCU's receiver (E2E checked), as if at ``now_s``."""
+        return self.rx.feed(msg, now_s)
+
+    def answer_frames(self, k: int, now_s: float) -> list[can.Message]:
+        """Compute step ``k`` at ``now_s`` from what was fed and return its frames, unsent (the
+        open-loop replay of real-time logs steps the node this way)."""
+        values = self._compute(k, now_s)
+        return [self.enc.encode(name, values) for name in VCU_MESSAGES]
 
     def run(self) -> dict[str, Any]:
         """Serve until the plant says END; returns the VCU report. Raises PeerLost or Stopped."""

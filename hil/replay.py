@@ -1,4 +1,4 @@
-"""Open-loop VCU replay: a recorded lock-step HIL log fed to the VCU logic, its commands compared.
+"""Open-loop VCU replay: a recorded HIL log fed to the VCU logic, its commands compared.
 
 :class:`LogBus` is an in-memory ``can.BusABC``: ``recv()`` hands out the recorded frames the VCU
 received during the run (everything but the VCU's own frames, in log order, DYNO_Sync included)
@@ -8,6 +8,12 @@ frame, the bus adds END frames so the node finishes. :func:`compare` matches the
 the replayed VCU frames per step (by the step echo signals; VCU_Status, which has none, by the
 VCU_Demand frame that follows it) and gives, per VCU signal, the largest and RMS difference, the
 steps that differ and the first divergence.
+
+A real-time log (``--clock realtime``: the VCU runs on its own period and takes the latest plant
+frames) has no step handshake to follow. :func:`replay_vcu` with ``clock="realtime"`` replays it
+step by step: for each recorded VCU step (its step echo) the node is fed every plant frame that
+precedes the step's first VCU frame in the log, as the running VCU had drained them, and then
+computes that step at that frame's time.
 
 :func:`config_for_log` builds the configuration from the ``run.json`` beside the log, with
 overrides from the command line.
@@ -28,6 +34,7 @@ import can
 import numpy as np
 import pandas as pd
 
+from hil.bus import CLOCKS
 from hil.codec import Encoder, load_dbc, messages_for_fields
 from hil.config import DEFAULT_CONFIG, RunConfig, load_config
 from hil.errors import HilError
@@ -222,6 +229,8 @@ class VcuSide:
     invalid_frames: int  # VCU ids with a bad CRC or length (not used)
     unpaired_status: int  # VCU_Status frames without a VCU_Demand right after them
     duplicate_steps: int  # frames of a step already seen (re-sent answers), not used
+    #: file position (in the frames given) of each step's first frame with a step echo
+    starts: pd.Series
 
 
 def vcu_side(frames: Frames, db: Any) -> VcuSide:
@@ -261,6 +270,9 @@ def vcu_side(frames: Frames, db: Any) -> VcuSide:
         dm_after = np.zeros(st_pos.size, np.int64)
     next_st = np.append(st_pos[1:], np.iinfo(np.int64).max)
     ok &= next_st > dm_after  # no other VCU_Status before that VCU_Demand
+    echo_steps = np.concatenate([steps[n] for n in steps] or [np.zeros(0, np.int64)])
+    echo_pos = np.concatenate([pos[n] for n in steps] or [np.zeros(0, np.int64)])
+    starts = pd.Series(echo_pos, index=echo_steps).groupby(level=0).min().sort_index()
     st_steps = np.full(st_pos.size, -1, np.int64)
     st_steps[ok] = steps[_DEMAND][nxt[ok]]
     unpaired = int(np.count_nonzero(~ok))
@@ -274,7 +286,7 @@ def vcu_side(frames: Frames, db: Any) -> VcuSide:
         first = ~t["step"].duplicated(keep="first")
         dup += int((~first).sum())
         tables[name] = t[first].set_index("step")
-    return VcuSide(tables, int(sel.size), invalid, unpaired, dup)
+    return VcuSide(tables, int(sel.size), invalid, unpaired, dup, starts)
 
 
 # --------------------------------------------------------------------------------------------
@@ -438,8 +450,11 @@ class ReplayResult:
         }
 
 
-def replay_vcu(frames: Frames, cfg: RunConfig) -> ReplayResult:
-    """Feed the recorded plant side of ``frames`` to a lock-step VcuNode and compare its answers."""
+def replay_vcu(frames: Frames, cfg: RunConfig, clock: str = "lockstep") -> ReplayResult:
+    """Feed the recorded plant side of ``frames`` to a VcuNode and compare its answers: in
+    lock-step on DYNO_Sync, or (``clock="realtime"``) at the recorded VCU steps."""
+    if clock == "realtime":
+        return _replay_realtime(frames, cfg)
     db = load_dbc()
     enc = Encoder(db)
     vcu_ids = {enc.frame_id(n) for n in VCU_MESSAGES}
@@ -481,12 +496,61 @@ def replay_vcu(frames: Frames, cfg: RunConfig) -> ReplayResult:
     )
 
 
+def _replay_realtime(frames: Frames, cfg: RunConfig) -> ReplayResult:
+    """:func:`replay_vcu` of a real-time log (see the module docstring)."""
+    db = load_dbc()
+    recorded = vcu_side(frames, db)
+    steps = recorded.starts.index.to_numpy(np.int64)
+    starts = recorded.starts.to_numpy(np.int64)
+    if recorded.frames == 0 or steps.size == 0:
+        ids = ", ".join(f"0x{i:X}" for i in sorted(Encoder(db).frame_id(n) for n in VCU_MESSAGES))
+        raise HilError(f"log {frames.path}: no valid VCU frame ({ids}) to compare with")
+    vcu_ids = {db.get_message_by_name(n).frame_id for n in VCU_MESSAGES}
+    stop = threading.Event()
+    bus = LogBus(frames, skip_ids=vcu_ids, stop=stop)  # the node needs a bus; nothing is sent
+    node = VcuNode(cfg, bus, clock="realtime", stop=stop)
+    plant = np.flatnonzero(~(np.isin(frames.can_id, list(vcu_ids)) & ~frames.extended))
+    t = frames.t_s
+    # Every step from the first recorded to the last ran (the loop never skips one); a step
+    # whose frames the log lost is computed at its place on the grid of the recorded ones.
+    k_all = np.arange(int(steps[0]), int(steps[-1]) + 1)
+    t_known = t[starts]
+    t_all = np.interp(k_all, steps, t_known)
+    pos_all = np.searchsorted(t, t_all, side="left")
+    pos_all[np.searchsorted(k_all, steps)] = starts
+    sent: list[can.Message] = []
+    fed = 0
+    t0 = time.perf_counter()
+    for k, pos, now in zip(k_all.tolist(), pos_all.tolist(), t_all.tolist(), strict=True):
+        upto = int(np.searchsorted(plant, pos, side="left"))
+        for j in plant[fed:upto].tolist():
+            n = int(frames.dlc[j])
+            node.feed(can.Message(timestamp=float(t[j]), arbitration_id=int(frames.can_id[j]),
+                                  is_extended_id=bool(frames.extended[j]), dlc=n,
+                                  data=frames.data[j, :n].tobytes(), check=False), now)  # fmt: skip
+        fed = max(fed, upto)
+        sent.extend(node.answer_frames(k, now))
+    wall = time.perf_counter() - t0
+    bus.shutdown()
+    replayed = vcu_side(frames_of_messages(sent), db)
+    return ReplayResult(
+        comparison=compare(recorded, replayed, cfg.dt_s, db),
+        vcu_report=node.report(wall),
+        steps=node.steps,
+        wall_s=wall,
+        log_frames=len(frames),
+        frames_fed=fed,
+        end_frames_added=0,
+        outcome="completed",
+    )
+
+
 # --------------------------------------------------------------------------------------------
 # configuration from run.json
 
 
 #: Settings a replay takes from run.json, by ``hil`` option name (``dest``).
-SETTINGS = ("config", "cycle", "strategy", "seed", "powertrain", "regen", "soc0", "step")
+SETTINGS = ("config", "cycle", "strategy", "seed", "powertrain", "regen", "soc0", "step", "clock")
 REQUIRED_WITHOUT_RUN_JSON = ("strategy", "seed")
 
 
@@ -511,12 +575,12 @@ def _recorded_settings(doc: Mapping[str, Any], run_json: Path) -> dict[str, Any]
     if not isinstance(opts, dict):
         raise HilError(f"run info {run_json}: options: expected an object")
     clock = opts.get("clock", "lockstep")
-    if clock != "lockstep":
+    if clock not in CLOCKS:
         raise HilError(
-            f"run info {run_json}: options.clock is {clock!r}: open-loop replay needs a "
-            "lock-step recording (the VCU steps on DYNO_Sync)"
+            f"run info {run_json}: options.clock is {clock!r}: expected {' or '.join(CLOCKS)}"
         )
     found = {
+        "clock": clock,
         "config": opts.get("config"),
         "cycle": doc.get("cycle"),
         "strategy": doc.get("strategy"),
@@ -605,6 +669,7 @@ def config_for_log(
         "regen": cfg.vcu.regen_enabled,
         "soc0": cfg.soc0,
         "step": cfg.dt_s,
+        "clock": settings.get("clock", "lockstep"),
     }
     for key in SETTINGS:
         source.setdefault(key, "TOML")

@@ -253,11 +253,9 @@ def test_bad_run_json_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture) -> 
     doc = json.loads(run_json.read_text())
     run_json.write_text("{not json")
     _check_one_error_line(main(["replay", str(log), "--vcu"]), capsys, "run.json: line 1: not JSON")
-    doc["options"]["clock"] = "realtime"
+    doc["options"]["clock"] = "warp"
     run_json.write_text(json.dumps(doc))
-    _check_one_error_line(
-        main(["replay", str(log), "--vcu"]), capsys, "options.clock is 'realtime'"
-    )
+    _check_one_error_line(main(["replay", str(log), "--vcu"]), capsys, "options.clock is 'warp'")
     doc["options"]["clock"] = "lockstep"
     doc["options"]["config"] = "/nowhere/else.toml"
     run_json.write_text(json.dumps(doc))
@@ -349,3 +347,27 @@ def test_run_json_carries_set_and_cap_so_a_replay_needs_no_options(
     (out / "run.json").write_text(json.dumps(doc))
     code, rep, _ = _replay([str(out / "bus.log")], tmp_path / "r2.json", capsys)
     assert code == 1 and rep["identical"] is False
+
+
+def test_realtime_log_replays_exactly_and_divergence_is_found(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """A real-time HIL log (no step handshake): each recorded VCU step is replayed on the plant
+    frames logged before it; the same settings reproduce every command, another seed does not."""
+    cycle = tmp_path / "c8.csv"
+    t = np.arange(0.0, 9.0)
+    speed = np.interp(t, [0, 1, 4, 6, 8], [0, 0, 15, 15, 0])
+    pd.DataFrame({"time_s": t, "speed_kmh": speed}).to_csv(cycle, index=False)
+    out = tmp_path / "rt"
+    argv = ["run", "--threads", "--clock", "realtime", "--bus", "virtual:rtreplay",
+            "--cycle", str(cycle), "--strategy", "anlpso", "--seed", "3", "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    capsys.readouterr()
+    log = str(out / "bus.log")
+    code, rep, printed = _replay([log], tmp_path / "r.json", capsys)
+    assert "(open loop, realtime)" in printed
+    assert code == 0 and rep["identical"] is True
+    assert rep["vcu_steps"] >= 70 and rep["not_compared_steps"] == 0
+    assert rep["settings"]["clock"] == "realtime"
+    code, rep, _ = _replay([log, "--seed", "4"], tmp_path / "r2.json", capsys)
+    assert code == 1 and rep["first_divergence_step"] is not None

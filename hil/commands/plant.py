@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from hil.bus import CLOCKS
 from hil.commands._common import add_config_arguments, config_from_args, format_summary, run_dir
 from hil.rerun_hil import add_hil_rerun_arguments, side_rerun
 
@@ -13,7 +14,7 @@ def add_bus_arguments(p: argparse.ArgumentParser, *, default_bus: str | None = N
     """--bus and --clock, shared by plant, vcu and run."""
     p.add_argument("--bus", default=default_bus, metavar="SPEC",
                    help="socketcan:vcan0 | socketcan:can0 | virtual:<name>")  # fmt: skip
-    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
+    p.add_argument("--clock", choices=CLOCKS, default="lockstep",
                    help="lockstep: plant is the time master (default); realtime: monotonic deadlines")  # fmt: skip
 
 

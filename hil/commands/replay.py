@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import can
 
-from hil.bus import open_bus
+from hil.bus import CLOCKS, open_bus
 from hil.commands._common import add_config_arguments
 from hil.errors import HilError
 from hil.logdecode import Frames, read_frames
@@ -41,8 +41,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="--bus: send every data frame of a CAN log (.log, .asc, .blf, .csv, .trc, "
         ".mf4) onto a bus, keeping the recorded spacing (scaled by --speed); remote, FD and "
         "error frames, and unparseable lines, are skipped and counted. --vcu: feed the recorded "
-        "plant frames of a lock-step HIL log to the VCU logic (open loop) and compare its "
-        "commands with the recorded ones per step; the configuration defaults to the run.json "
+        "plant frames of a HIL log (lock-step, or real-time with --clock realtime) to the VCU "
+        "logic (open loop) and compare its commands with the recorded ones per step; the "
+        "configuration, clock included, defaults to the run.json "
         "beside the log, options override it. Exit 0 identical, 1 different, 2 bad input.",
     )
     parser.add_argument("log", metavar="LOG", help="CAN log file")
@@ -67,6 +68,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--report", metavar="FILE", help="--vcu: write the comparison as JSON to FILE"
     )
+    parser.add_argument(
+        "--clock",
+        choices=CLOCKS,
+        default=None,
+        help="--vcu: the recorded run's clock (default: run.json's, else lockstep); realtime "
+        "replays each recorded VCU step on the plant frames logged before it",
+    )
     add_hil_rerun_arguments(parser, default_save="LOG with .rrd for its suffix")
     add_config_arguments(parser, title="--vcu configuration (default: the run.json beside LOG)")
     parser.set_defaults(func=run)
@@ -82,6 +90,7 @@ def run(args: argparse.Namespace) -> int:
     given += ["--no-regen"] if args.no_regen else []
     given += ["--set"] if args.set else []
     given += ["--report"] if args.report else []
+    given += ["--clock"] if args.clock else []
     if given:
         raise HilError(f"{given[0]}: only with --vcu (bus playback sends the log as it is)")
     speed = _check_speed(1.0 if args.speed is None else args.speed)
@@ -129,6 +138,7 @@ def _replay_vcu(args: argparse.Namespace) -> int:
     frames = read_frames(log)  # checks the suffix, emptiness and readability first
     given: dict[str, Any] = {d: getattr(args, d) for d in _CONFIG_DESTS}
     given["regen"] = False if args.no_regen else None
+    given["clock"] = args.clock
     cap, cap_method = given.pop("cap"), given.pop("cap_method")
     sets = list(args.set)
     if cap is not None:
@@ -144,7 +154,7 @@ def _replay_vcu(args: argparse.Namespace) -> int:
     if doc is not None and doc.get("status") not in (None, "completed"):
         why = f" ({doc['reason']})" if doc.get("reason") else ""
         notes.append(f"note: run.json says the run was {doc.get('status')}{why}")
-    result = replay_vcu(frames, cfg)
+    result = replay_vcu(frames, cfg, used["clock"])
     comp = result.comparison
     if result.end_frames_added:
         notes.append(
@@ -201,7 +211,8 @@ def _report_lines(
     comp = result.comparison
     where = {s: "" if source[s] == "run.json" else f" ({source[s]})" for s in used}
     lines = [
-        f"replay: {log} against the VCU (open loop, lock-step)",
+        f"replay: {log} against the VCU (open loop, {used['clock'].replace('lockstep', 'lock-step')}"
+        f"{where['clock']})",
         f"settings: strategy {used['strategy']}{where['strategy']}, seed {used['seed']}"
         f"{where['seed']}, powertrain {used['powertrain']}{where['powertrain']}, regen "
         f"{'on' if used['regen'] else 'off'}{where['regen']}, step {used['step']:g} s"
