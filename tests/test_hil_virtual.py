@@ -17,7 +17,7 @@ import pandas as pd
 import pytest
 
 from hil.bus import open_bus
-from hil.nodes import PeerLost, PlantNode, VcuNode
+from hil.nodes import PeerLost, PlantNode, Stopped, VcuNode
 from hil.offline import energy_terms_kwh, simulate
 from tests.sims import base_config
 from vcu_sim.interface import Mode
@@ -37,6 +37,8 @@ def run_pair(cfg, *, plant_kw=None, vcu_kw=None, max_steps=None, clock="lockstep
             rep.update(vcu.run())
         except PeerLost as exc:
             rep["error"] = str(exc)
+        except Stopped as exc:  # the test stopped the VCU on purpose
+            rep["stopped"] = str(exc)
 
     t = threading.Thread(target=serve, daemon=True)
     t.start()
@@ -216,6 +218,7 @@ def test_plant_notices_a_dead_vcu() -> None:
     with pytest.raises(PeerLost, match="VCU silent"):
         run_pair(cfg, vcu_kw={"tamper": die, "stop": vstop},
                  plant_kw={"command_timeout_s": 0.2, "peer_timeout_s": 1.0}, max_steps=400)  # fmt: skip
+    assert vstop.is_set()  # the VCU went silent because it was stopped at step 100
 
 
 def test_realtime_clock_reports_jitter() -> None:
