@@ -320,9 +320,11 @@ def _open_native(app_id: str, recording_id: str, options: RerunOptions) -> Nativ
     save = _save_path(options.save) if options.save is not None else None
     url = _connect_url(options)
     urls = [url] if url is not None else []
-    messages = rerun_native.cached_messages(
-        app_id, (TIMELINE, BLUEPRINT_VIEWS, CHANNELS), default_blueprint, log_series_styles
-    )
+    messages = []
+    if save is not None or urls:  # no sink: a disabled stream, nothing to capture
+        messages = rerun_native.cached_messages(
+            app_id, (TIMELINE, BLUEPRINT_VIEWS, CHANNELS), default_blueprint, log_series_styles
+        )
     rec = rerun_native.NativeRecording(
         app_id, recording_id, save=save, urls=urls, messages=messages
     )
