@@ -119,6 +119,11 @@ def capture(
         stream[0] = "data"
         rec = rr.RecordingStream(app_id, recording_id="capture")  # no sink: nothing leaves
         log_statics(rec)
+    if not any(m.stream == "blueprint" and m.components for m in messages):
+        raise RuntimeError(
+            f"rerun-sdk {rerun_version()}: building the blueprint made no log_arrow_msg call to "
+            "capture; this version is not one hil.rerun_native supports (HIL_RERUN_NATIVE=0)"
+        )
     return messages
 
 
