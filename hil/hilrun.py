@@ -3,6 +3,7 @@ python-can's in-process ``virtual`` bus (the fallback where the kernel has no So
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import signal
@@ -10,6 +11,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -21,7 +23,7 @@ from hil.commands._common import write_json
 from hil.config import RunConfig
 from hil.errors import HilError
 from hil.nodes import PeerLost, PlantNode, Stopped, VcuNode
-from hil.recording import Recorder, RunInfo
+from hil.recording import Recorder, RunInfo, interrupt_reason
 
 if TYPE_CHECKING:
     from hil.rerun_hil import HilRerun
@@ -102,40 +104,59 @@ def run_plant(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path, *, recor
     With ``rerun``, its steps are logged live (costs in the summary, ``rerun_plant_*``)."""
     from hil.rerun_hil import attach
 
-    bus = open_bus(bus_spec, receive_own_messages=False)
-    recorder = Recorder(out, record) if record else None
-    info = _run_info(cfg, out, clock, bus_spec, recorder)
-    info.status = "running"
-    info.write()
-    node = PlantNode(cfg, bus, clock=clock, stop=stop, on_sent=None, **kw)
-    live = attach(node, rerun)
-    notifier = None
     code, summary = EXIT_OK, {}
+    bus = open_bus(bus_spec, receive_own_messages=False)
     try:
-        if recorder is not None:
-            notifier = _record_all(bus_spec, recorder)
-        try:
-            trace, summary = node.run()
-            if live is not None:
-                summary.update(live.close())
-            save_plant_result(out, trace, summary)
-            info.status, info.summary = "completed", summary
-        except PeerLost as exc:
-            code, info.status, info.reason = EXIT_PEER_LOST, "interrupted", f"peer died: {exc}"
-            print(f"plant: {exc}; stopping at step {node.k}", file=sys.stderr)
-        except Stopped:
-            code, info.status, info.reason = EXIT_INTERRUPTED, "interrupted", "stopped"
-            print(f"plant: stopped at step {node.k}", file=sys.stderr)
+        with _side_recording(cfg, bus_spec, clock, out, record) as info:
+            node = PlantNode(cfg, bus, clock=clock, stop=stop, on_sent=None, **kw)
+            live = attach(node, rerun)
+            try:
+                trace, summary = node.run()
+                if live is not None:
+                    summary.update(live.close())
+                save_plant_result(out, trace, summary)
+                info.status, info.summary = "completed", summary
+            except PeerLost as exc:
+                code, info.status, info.reason = EXIT_PEER_LOST, "interrupted", f"peer died: {exc}"
+                print(f"plant: {exc}; stopping at step {node.k}", file=sys.stderr)
+            except Stopped:
+                code, info.status, info.reason = EXIT_INTERRUPTED, "interrupted", "stopped"
+                print(f"plant: stopped at step {node.k}", file=sys.stderr)
+            finally:
+                if live is not None:
+                    live.close()
     finally:
-        if live is not None:
-            live.close()
+        bus.shutdown()
+    return code, summary
+
+
+@contextlib.contextmanager
+def _side_recording(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path | None,
+                    record: str | None, *, run_json: bool = True) -> Iterator[RunInfo]:  # fmt: skip
+    """One side's run.json and, with ``record`` (a log format), every frame on the bus into
+    ``out``. run.json says ``running`` first; the caller sets how the side ended, an exception
+    that escapes marks it interrupted; it is written after the log is flushed and closed.
+    ``run_json=False`` writes none unless recording (the VCU side)."""
+    recorder = Recorder(out, record) if record else None
+    write = run_json or recorder is not None
+    info = _run_info(cfg, out if write else Path(), clock, bus_spec, recorder)  # kept in memory
+    if write:
+        info.status = "running"
+        info.write()
+    notifier = _record_all(bus_spec, recorder) if recorder is not None else None
+    try:
+        yield info
+    except BaseException as exc:
+        if info.status == "running":
+            info.status, info.reason = "interrupted", interrupt_reason(exc)
+        raise
+    finally:
         if notifier is not None:
             notifier.stop()
         if recorder is not None:
             recorder.stop()
-        bus.shutdown()
-        info.write()
-    return code, summary
+        if write:
+            info.write()
 
 
 def _record_all(bus_spec: BusSpec, recorder: Recorder) -> can.Notifier:
@@ -162,38 +183,30 @@ def run_vcu(cfg: RunConfig, bus_spec: BusSpec, clock: str, *, stop: threading.Ev
 
     if record and out is None:
         raise HilError("hil vcu --record: needs an output folder (--out)")
-    recorder = Recorder(out, record) if record else None
-    info = _run_info(cfg, out, clock, bus_spec, recorder) if recorder is not None else None
-    if info is not None:
-        info.status = "running"
-        info.write()
+    code, rep = EXIT_OK, {}
     bus = open_bus(bus_spec)
-    node = VcuNode(cfg, bus, clock=clock, stop=stop, **kw)
-    live = attach(node, rerun)
-    notifier = _record_all(bus_spec, recorder) if recorder is not None else None
-    code, rep, reason = EXIT_OK, {}, None
     try:
-        rep = node.run()
-        if live is not None:
-            rep = {**rep, **live.close()}
-    except PeerLost as exc:
-        print(f"vcu: {exc}; commanding zero torque and stopping", file=sys.stderr)
-        code, rep, reason = EXIT_PEER_LOST, node.report(0.0), f"peer died: {exc}"
-    except Stopped:
-        print(f"vcu: stopped after {node.steps} steps", file=sys.stderr)
-        code, rep, reason = EXIT_INTERRUPTED, node.report(0.0), "stopped"
+        with _side_recording(cfg, bus_spec, clock, out, record, run_json=False) as info:
+            node = VcuNode(cfg, bus, clock=clock, stop=stop, **kw)
+            live = attach(node, rerun)
+            try:
+                rep = node.run()
+                if live is not None:
+                    rep = {**rep, **live.close()}
+                info.status, info.summary = "completed", rep
+            except PeerLost as exc:
+                print(f"vcu: {exc}; commanding zero torque and stopping", file=sys.stderr)
+                code, rep = EXIT_PEER_LOST, node.report(0.0)
+                info.status, info.reason, info.summary = "interrupted", f"peer died: {exc}", rep
+            except Stopped:
+                print(f"vcu: stopped after {node.steps} steps", file=sys.stderr)
+                code, rep = EXIT_INTERRUPTED, node.report(0.0)
+                info.status, info.reason, info.summary = "interrupted", "stopped", rep
+            finally:
+                if live is not None:
+                    live.close()
     finally:
-        if live is not None:
-            live.close()
-        if notifier is not None:
-            notifier.stop()
-        if recorder is not None:
-            recorder.stop()
         bus.shutdown()
-        if info is not None:
-            info.status = "completed" if code == EXIT_OK else "interrupted"
-            info.reason, info.summary = reason, rep
-            info.write()
     return code, rep
 
 

@@ -506,13 +506,19 @@ class RunInfo:
         if exc is None:
             if self.status == "running":
                 self.complete()
-        elif isinstance(exc, KeyboardInterrupt):
-            self.interrupt("SIGINT")
-        elif isinstance(exc, RunInterrupted):
-            self.interrupt(exc.reason)
         else:
-            text = str(exc).strip().splitlines()
-            self.interrupt(f"exception: {type(exc).__name__}" + (f": {text[0]}" if text else ""))
+            self.interrupt(interrupt_reason(exc))
+
+
+def interrupt_reason(exc: BaseException) -> str:
+    """What run.json says ended a run early: ``SIGINT``, a :class:`RunInterrupted` reason, or
+    ``exception: <type>: <first line of the message>``."""
+    if isinstance(exc, KeyboardInterrupt):
+        return "SIGINT"
+    if isinstance(exc, RunInterrupted):
+        return exc.reason
+    text = str(exc).strip().splitlines()
+    return f"exception: {type(exc).__name__}" + (f": {text[0]}" if text else "")
 
 
 def read_run_info(run_dir: str | Path) -> dict[str, Any]:
