@@ -145,20 +145,8 @@ class LogBus(can.BusABC):
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         if timeout is not None and timeout <= 0:
             return None, False  # a poll: frames arrive only while someone waits
-        i = self._i
-        if i < len(self._ids):
-            self._i = i + 1
-            self._last_pos = self._pos[i]
-            msg = can.Message(
-                timestamp=self._t[i],
-                arbitration_id=self._ids[i],
-                is_extended_id=self._ext[i],
-                dlc=len(self._data[i]),
-                data=self._data[i],
-                channel=self._chan[i],
-                check=False,
-            )
-            return msg, False
+        if self._i < len(self._ids):
+            return self._next(), False
         if self._tail is None:
             self._tail = self._end_frames()
         if self.end_frames_added < len(self._tail):
@@ -167,6 +155,28 @@ class LogBus(can.BusABC):
             return msg, False
         self.stop.set()  # nothing left: a node still waiting stops (hil.nodes.Stopped)
         return None, False
+
+    def _next(self) -> can.Message:
+        i = self._i
+        self._i = i + 1
+        self._last_pos = self._pos[i]
+        return can.Message(
+            timestamp=self._t[i],
+            arbitration_id=self._ids[i],
+            is_extended_id=self._ext[i],
+            dlc=len(self._data[i]),
+            data=self._data[i],
+            channel=self._chan[i],
+            check=False,
+        )
+
+    def take_before(self, position: int) -> list[can.Message]:
+        """The frames not handed out yet that come before file position ``position``, in order
+        (the real-time replay takes each step's share this way, without ``recv``)."""
+        out: list[can.Message] = []
+        while self._i < len(self._ids) and self._pos[self._i] < position:
+            out.append(self._next())
+        return out
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Keep ``msg`` with the position in the log it answers."""
@@ -464,10 +474,7 @@ def replay_vcu(frames: Frames, cfg: RunConfig, clock: str = "lockstep") -> Repla
             f"log {frames.path}: no DYNO_Sync frame (0x{sync_id:X}): "
             "expected a lock-step HIL recording"
         )
-    recorded = vcu_side(frames, db)
-    if recorded.frames == 0:
-        ids = ", ".join(f"0x{i:X}" for i in sorted(vcu_ids))
-        raise HilError(f"log {frames.path}: no valid VCU frame ({ids}) to compare with")
+    recorded = _recorded_vcu(frames, db, vcu_ids)
     stop = threading.Event()
     bus = LogBus(frames, skip_ids=vcu_ids, stop=stop)
     try:
@@ -496,20 +503,24 @@ def replay_vcu(frames: Frames, cfg: RunConfig, clock: str = "lockstep") -> Repla
     )
 
 
+def _recorded_vcu(frames: Frames, db: Any, vcu_ids: set[int]) -> VcuSide:
+    """The recorded VCU side of ``frames``; :class:`HilError` when it has no valid VCU frame."""
+    recorded = vcu_side(frames, db)
+    if recorded.frames == 0 or recorded.starts.empty:
+        ids = ", ".join(f"0x{i:X}" for i in sorted(vcu_ids))
+        raise HilError(f"log {frames.path}: no valid VCU frame ({ids}) to compare with")
+    return recorded
+
+
 def _replay_realtime(frames: Frames, cfg: RunConfig) -> ReplayResult:
     """:func:`replay_vcu` of a real-time log (see the module docstring)."""
     db = load_dbc()
-    recorded = vcu_side(frames, db)
+    vcu_ids = {db.get_message_by_name(n).frame_id for n in VCU_MESSAGES}
+    recorded = _recorded_vcu(frames, db, vcu_ids)
     steps = recorded.starts.index.to_numpy(np.int64)
     starts = recorded.starts.to_numpy(np.int64)
-    if recorded.frames == 0 or steps.size == 0:
-        ids = ", ".join(f"0x{i:X}" for i in sorted(Encoder(db).frame_id(n) for n in VCU_MESSAGES))
-        raise HilError(f"log {frames.path}: no valid VCU frame ({ids}) to compare with")
-    vcu_ids = {db.get_message_by_name(n).frame_id for n in VCU_MESSAGES}
-    stop = threading.Event()
-    bus = LogBus(frames, skip_ids=vcu_ids, stop=stop)  # the node needs a bus; nothing is sent
-    node = VcuNode(cfg, bus, clock="realtime", stop=stop)
-    plant = np.flatnonzero(~(np.isin(frames.can_id, list(vcu_ids)) & ~frames.extended))
+    bus = LogBus(frames, skip_ids=vcu_ids)  # the plant side, taken step by step below
+    node = VcuNode(cfg, bus, clock="realtime")
     t = frames.t_s
     # Every step from the first recorded to the last ran (the loop never skips one); a step
     # whose frames the log lost is computed at its place on the grid of the recorded ones.
@@ -519,18 +530,13 @@ def _replay_realtime(frames: Frames, cfg: RunConfig) -> ReplayResult:
     pos_all = np.searchsorted(t, t_all, side="left")
     pos_all[np.searchsorted(k_all, steps)] = starts
     sent: list[can.Message] = []
-    fed = 0
     t0 = time.perf_counter()
     for k, pos, now in zip(k_all.tolist(), pos_all.tolist(), t_all.tolist(), strict=True):
-        upto = int(np.searchsorted(plant, pos, side="left"))
-        for j in plant[fed:upto].tolist():
-            n = int(frames.dlc[j])
-            node.feed(can.Message(timestamp=float(t[j]), arbitration_id=int(frames.can_id[j]),
-                                  is_extended_id=bool(frames.extended[j]), dlc=n,
-                                  data=frames.data[j, :n].tobytes(), check=False), now)  # fmt: skip
-        fed = max(fed, upto)
+        for msg in bus.take_before(pos):
+            node.feed(msg, now)  # all drained at the step's start, as the running VCU did
         sent.extend(node.answer_frames(k, now))
     wall = time.perf_counter() - t0
+    fed = bus.delivered
     bus.shutdown()
     replayed = vcu_side(frames_of_messages(sent), db)
     return ReplayResult(
