@@ -28,6 +28,15 @@ def _fmt(v, nd=4) -> str:
     return str(v)
 
 
+def _save(fig: plt.Figure, path: Path, title: str) -> Path:
+    """Title, lay out, write at the report's resolution and close ``fig``; returns ``path``."""
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def plot_strategies(res: PaperResults, cycle: str, out: Path) -> Path:
     """Figures 13-16 in one: speed, alpha, EM1/EM2 torque and SOC for even, rule, ANLPSO."""
     names = ("even", "rule", "anlpso")
@@ -54,12 +63,8 @@ def plot_strategies(res: PaperResults, cycle: str, out: Path) -> Path:
         ax.legend(loc="upper left", ncol=3, markerscale=6)
         ax.grid(alpha=0.3)
     axes[0].grid(alpha=0.3)
-    fig.suptitle(f"{CYCLE_TITLE[cycle]}: torque split strategies (cf. paper Figs. 13-16)")
-    fig.tight_layout()
-    path = out / f"fig_strategies_{cycle}.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out / f"fig_strategies_{cycle}.png",
+                 f"{CYCLE_TITLE[cycle]}: torque split strategies (cf. paper Figs. 13-16)")  # fmt: skip
 
 
 def plot_efficiency_loss(res: PaperResults, cycle: str, out: Path) -> Path:
@@ -81,12 +86,8 @@ def plot_efficiency_loss(res: PaperResults, cycle: str, out: Path) -> Path:
     for ax in axes:
         ax.legend(loc="lower left", ncol=3, markerscale=6)
         ax.grid(alpha=0.3)
-    fig.suptitle(f"{CYCLE_TITLE[cycle]}: efficiency and loss (cf. paper Figs. 18-19)")
-    fig.tight_layout()
-    path = out / f"fig_efficiency_loss_{cycle}.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out / f"fig_efficiency_loss_{cycle}.png",
+                 f"{CYCLE_TITLE[cycle]}: efficiency and loss (cf. paper Figs. 18-19)")  # fmt: skip
 
 
 def plot_fig17(res: PaperResults, out: Path, which: str = "paper") -> Path:
@@ -110,13 +111,9 @@ def plot_fig17(res: PaperResults, out: Path, which: str = "paper") -> Path:
             axes[r, col].grid(alpha=0.3)
     axes[0, 0].set_ylabel("gBest alpha")
     axes[1, 0].set_ylabel("best fitness (total efficiency, %)")
-    fig.suptitle(f"Convergence at {f['torque_nm']:g} Nm, {f['speed_rpm']:g} rpm: 30 of {f['seeds']} "
+    return _save(fig, out / f"fig17_convergence_{which}.png",
+                 f"Convergence at {f['torque_nm']:g} Nm, {f['speed_rpm']:g} rpm: 30 of {f['seeds']} "
                  "seeds, dashed = exhaustive optimum (cf. paper Fig. 17)")  # fmt: skip
-    fig.tight_layout()
-    path = out / f"fig17_convergence_{which}.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
 
 
 def plot_validation(res: PaperResults, out: Path) -> Path:
@@ -134,12 +131,8 @@ def plot_validation(res: PaperResults, out: Path) -> Path:
     for ax in axes:
         ax.legend(loc="lower left")
         ax.grid(alpha=0.3)
-    fig.suptitle("Validation case: NEDC, even split, no regeneration, SOC 90 % (cf. paper Fig. 12)")
-    fig.tight_layout()
-    path = out / "fig12_validation.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out / "fig12_validation.png",
+                 "Validation case: NEDC, even split, no regeneration, SOC 90 % (cf. paper Fig. 12)")  # fmt: skip
 
 
 def _table5_md(t5: pd.DataFrame) -> str:

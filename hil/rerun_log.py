@@ -323,7 +323,7 @@ def _open_native(app_id: str, recording_id: str, options: RerunOptions) -> Nativ
     messages = []
     if save is not None or urls:  # no sink: a disabled stream, nothing to capture
         messages = rerun_native.cached_messages(
-            app_id, (TIMELINE, BLUEPRINT_VIEWS, CHANNELS), default_blueprint, log_series_styles
+            app_id, BLUEPRINT_DEFINITION, default_blueprint, log_series_styles
         )
     rec = rerun_native.NativeRecording(
         app_id, recording_id, save=save, urls=urls, messages=messages
@@ -373,6 +373,10 @@ BLUEPRINT_VIEWS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ),
     ("Battery, brakes, VCU", "VCU compute time", ("vcu/compute_us",)),
 )
+
+
+#: What the default blueprint and the series styles are made of: the native path's cache key.
+BLUEPRINT_DEFINITION = (TIMELINE, BLUEPRINT_VIEWS, CHANNELS)
 
 
 def default_blueprint() -> rrb.Blueprint:

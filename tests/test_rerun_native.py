@@ -81,7 +81,7 @@ print(json.dumps({{"rerun": "rerun" in sys.modules, "kind": type(rec).__name__}}
 
 def test_unreadable_cache_is_captured_again(tmp_path: Path, monkeypatch):
     monkeypatch.setenv("HIL_CACHE_DIR", str(tmp_path))
-    key = rn.cache_key("hil_test", (rl.TIMELINE, rl.BLUEPRINT_VIEWS, rl.CHANNELS))
+    key = rn.cache_key("hil_test", rl.BLUEPRINT_DEFINITION)
     (tmp_path / key).write_bytes(b"not arrow")
     _write(tmp_path / "x.rrd", synthetic_trace(20), batch=True)
     assert len(rn.load_messages(tmp_path / key)) > 40  # rewritten, readable
@@ -89,9 +89,9 @@ def test_unreadable_cache_is_captured_again(tmp_path: Path, monkeypatch):
 
 
 def test_cache_key_follows_the_blueprint_definition():
-    a = rn.cache_key("hil", (rl.TIMELINE, rl.BLUEPRINT_VIEWS, rl.CHANNELS))
+    a = rn.cache_key("hil", rl.BLUEPRINT_DEFINITION)
     b = rn.cache_key("hil", (rl.TIMELINE, rl.BLUEPRINT_VIEWS[:-1], rl.CHANNELS))
-    assert a != b and a == rn.cache_key("hil", (rl.TIMELINE, rl.BLUEPRINT_VIEWS, rl.CHANNELS))
+    assert a != b and a == rn.cache_key("hil", rl.BLUEPRINT_DEFINITION)
     assert rn.rerun_version() in a
 
 
