@@ -1,4 +1,4 @@
-"""Benchmark: decode a 1,000,000-frame candump log with hil.logdecode vs python-can + cantools.
+"""Benchmark: decode a 1,000,000-frame candump log with hil.logs.decode vs python-can + cantools.
 
 Generates a lock-step log of the project DBC's messages (the plant's nine node frames, DYNO_Sync,
 then the VCU's four answers per 0.1 s step; valid CRC and alive counters; python-can's line format
@@ -30,8 +30,8 @@ except ModuleNotFoundError:  # run from a checkout without installing
 
 import can  # noqa: E402
 
-from hil.codec import e2e_crc, load_dbc  # noqa: E402
-from hil.logdecode import _payload_crc, decode_frames, read_frames  # noqa: E402
+from hil.can.codec import e2e_crc, load_dbc  # noqa: E402
+from hil.logs.decode import _payload_crc, decode_frames, read_frames  # noqa: E402
 
 #: One lock-step: the plant's node frames, the sync frame, then the VCU's answers.
 STEP_ORDER = (
@@ -158,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=1_000_000)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--skip-peer", action="store_true", help="time only hil.logdecode")
+    ap.add_argument("--skip-peer", action="store_true", help="time only hil.logs.decode")
     args = ap.parse_args(argv)
     db = load_dbc()
     with tempfile.TemporaryDirectory() as tmp:
@@ -182,10 +182,10 @@ def main(argv: list[str] | None = None) -> int:
             lambda: decode_frames(frames, db, check_e2e=False), args.repeats
         )
         rows += [
-            ("hil.logdecode: read_frames + decode_frames (E2E checked)", t_both),
-            ("hil.logdecode: read_frames alone", t_read),
-            ("hil.logdecode: decode_frames alone (E2E checked)", t_dec),
-            ("hil.logdecode: decode_frames alone (no E2E)", t_nocheck),
+            ("hil.logs.decode: read_frames + decode_frames (E2E checked)", t_both),
+            ("hil.logs.decode: read_frames alone", t_read),
+            ("hil.logs.decode: decode_frames alone (E2E checked)", t_dec),
+            ("hil.logs.decode: decode_frames alone (no E2E)", t_nocheck),
         ]
         if not args.skip_peer:
             p_both, _ = _median_time(lambda: _peer_both(path, db), args.repeats)

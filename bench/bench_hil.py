@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.config import load_config
-from hil.offline import simulate
+from hil.sim.config import load_config
+from hil.sim.offline import simulate
 
 
 def main() -> None:

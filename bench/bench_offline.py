@@ -11,8 +11,8 @@ import time
 
 import numpy as np
 
-from hil.config import load_config
-from hil.offline import simulate, with_strategy
+from hil.sim.config import load_config
+from hil.sim.offline import simulate, with_strategy
 from vcu_sim.strategies import STRATEGIES, make_strategy
 
 

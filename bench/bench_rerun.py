@@ -1,7 +1,7 @@
-"""Benchmark: what rerun logging costs (hil.rerun_log).
+"""Benchmark: what rerun logging costs (hil.rerun.log).
 
 (a) whole ``hil sim`` processes on NEDC (after a warm-up of each), without rerun, with
-    ``--rerun save`` (the native batch path, hil.rerun_native) and with ``--rerun save`` through
+    ``--rerun save`` (the native batch path, hil.rerun.native) and with ``--rerun save`` through
     rerun's Python layer; medians of N interleaved rounds and of the per-round ratios
     (target: logging adds < 10 %). Whole columns: one chunk per entity.
 (b) live logging of one step (``StepLogger.log_step``, all trace columns: ~27 scalars) to a
@@ -33,8 +33,8 @@ except ModuleNotFoundError:  # run from a checkout without installing
 import pandas as pd  # noqa: E402
 import rerun as rr  # noqa: E402
 
-from hil import rerun_log as rl  # noqa: E402
-from hil.offline import TRACE_COLUMNS  # noqa: E402
+from hil.rerun import log as rl  # noqa: E402
+from hil.sim.offline import TRACE_COLUMNS  # noqa: E402
 
 
 def _child(cmd: list[str], env: dict[str, str]) -> tuple[float, float]:

@@ -42,7 +42,7 @@ FILES = ("bus.log", "run.json", "summary.json", "trace.parquet")
 
 def write_cycle() -> Path:
     """The first ``CYCLE_S`` seconds of the bundled NEDC as a user cycle CSV."""
-    from hil.data_io import DATA_DIR
+    from hil.sim.data_io import DATA_DIR
 
     nedc = pd.read_csv(DATA_DIR / "cycles" / "nedc.csv")
     part = nedc[nedc["time_s"] <= CYCLE_S]

@@ -30,8 +30,8 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hil.config import load_config  # noqa: E402
-from hil.offline import simulate  # noqa: E402
+from hil.sim.config import load_config  # noqa: E402
+from hil.sim.offline import simulate  # noqa: E402
 
 DEFAULT_OUT = ROOT / "hil" / "data" / "samples" / "dyno_nedc_synthetic.csv"
 

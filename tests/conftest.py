@@ -80,6 +80,6 @@ def vcan_channel() -> str:
 os.environ.setdefault("NUMBA_CPU_NAME", "generic")
 
 
-# --- a private cache for the rerun native path (hil.rerun_native), not the user's ~/.cache ----
+# --- a private cache for the rerun native path (hil.rerun.native), not the user's ~/.cache ----
 os.environ.setdefault("HIL_CACHE_DIR", tempfile.mkdtemp(prefix="hil-test-cache-"))
 os.environ.pop("HIL_RERUN_NATIVE", None)  # the tests choose the path themselves

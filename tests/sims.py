@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from functools import cache
 
-from hil.config import RunConfig, load_config
-from hil.offline import SimResult, simulate, single_config, with_strategy
+from hil.sim.config import RunConfig, load_config
+from hil.sim.offline import SimResult, simulate, single_config, with_strategy
 
 CYCLES = ("nedc", "wltc")
 DUAL_STRATEGIES = ("even", "rule", "pso", "anlpso", "optimal", "table")

@@ -1,4 +1,4 @@
-"""hil.bus: spec parsing, python-can virtual buses, socketcan probes and vcan management."""
+"""hil.can.bus: spec parsing, python-can virtual buses, socketcan probes and vcan management."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ import uuid
 import can
 import pytest
 
-from hil import bus
-from hil.bus import (
+from hil.can import bus
+from hil.can.bus import (
     BusSpec,
     kernel_has_can,
     open_bus,
@@ -22,9 +22,9 @@ from hil.bus import (
     vcan_down,
     vcan_up,
 )
+from hil.can.codec import Encoder, Receiver, load_dbc
 from hil.cli import build_parser
 from hil.cli import main as cli_main
-from hil.codec import Encoder, Receiver, load_dbc
 from hil.commands import vcan as vcan_command
 from hil.errors import HilError
 

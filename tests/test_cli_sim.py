@@ -9,7 +9,7 @@ import sys
 import pandas as pd
 import pytest
 
-from hil.offline import TRACE_COLUMNS
+from hil.sim.offline import TRACE_COLUMNS
 
 
 def hil(*args: str, cwd=None) -> subprocess.CompletedProcess:

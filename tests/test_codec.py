@@ -1,4 +1,4 @@
-"""hil.codec: CRC-8 J1850, alive counters, E2E checks, timeouts, clamping, dataclass mapping."""
+"""hil.can.codec: CRC-8 J1850, alive counters, E2E checks, timeouts, clamping, dataclass mapping."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hil.codec import (
+from hil.can.codec import (
     Encoder,
     Receiver,
     crc8_j1850,
@@ -456,7 +456,7 @@ def test_vcu_inputs_travel_from_plant_nodes() -> None:
     }
     rx = Receiver(DB)
     encoders = {n: Encoder(DB, node=n) for n in ("DYNO", "MCU1", "MCU2", "BMS")}
-    from hil.codec import messages_for_fields
+    from hil.can.codec import messages_for_fields
 
     for msg_name in messages_for_fields(DB, VcuInputs):
         node = DB.get_message_by_name(msg_name).senders[0]

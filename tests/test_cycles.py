@@ -8,9 +8,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil.config import prepare_cycle
-from hil.data_io import DATA_DIR, load_cycle, sha256_of
 from hil.errors import HilError
+from hil.sim.config import prepare_cycle
+from hil.sim.data_io import DATA_DIR, load_cycle, sha256_of
 
 # From shared/data/README.md: samples, sum of km/h samples, distance, distance capped at 85 km/h.
 REFERENCE = {

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import dbc
-from hil.codec import Encoder, Receiver, load_dbc, messages_for_fields
+from hil.can.codec import Encoder, Receiver, load_dbc, messages_for_fields
 from vcu_sim.interface import Mode, VcuInputs, VcuOutputs
 
 DB = load_dbc()

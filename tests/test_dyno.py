@@ -1,4 +1,4 @@
-"""hil.dyno: loading measured dynamometer data and validating a simulated trace against it."""
+"""hil.validate.dyno: loading measured dynamometer data and validating a simulated trace against it."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hil import dyno
 from hil.errors import HilError
+from hil.validate import dyno
 
 HEADER = "Time[s],Velocity[km/h],SOC[%],Current[A],Voltage[V]"
 
@@ -153,7 +153,7 @@ def test_empty_files_are_errors(tmp_path: Path):
 
 def test_percent_is_detected_and_said(tmp_path: Path, caplog):
     path = write(tmp_path / "d.csv", "time,speed,soc\n0,0,90\n1,1,89.6\n")
-    with caplog.at_level(logging.INFO, logger="hil.dyno"):
+    with caplog.at_level(logging.INFO, logger="hil.validate.dyno"):
         d = dyno.load_dyno(path)
     np.testing.assert_allclose(d.soc, [0.9, 0.896])
     assert d.units["soc"] == "percent"
@@ -177,7 +177,7 @@ def test_bad_time_and_nans_warn_with_counts(tmp_path: Path, caplog):
         (13, 13, 89.2),
     ]
     text = "Time[s],Velocity[km/h],SOC[%]\n" + "\n".join(",".join(map(str, r)) for r in rows)
-    with caplog.at_level(logging.WARNING, logger="hil.dyno"):
+    with caplog.at_level(logging.WARNING, logger="hil.validate.dyno"):
         d = dyno.load_dyno(write(tmp_path / "d.csv", text))
     np.testing.assert_allclose(d.time_s, [0, 1, 2, 3, 4, 5, 12, 13])
     np.testing.assert_allclose(d.speed_kmh, [0, 1, 2, 3, 4, 5, 12, 13])
@@ -286,7 +286,7 @@ def test_validate_runs_on_the_overlap(caplog):
     d = make_dyno(tr)
     keep = d.time_s <= 120.0
     short = dyno.DynoData(time_s=d.time_s[keep], speed_kmh=d.speed_kmh[keep], soc=d.soc[keep])
-    with caplog.at_level(logging.WARNING, logger="hil.dyno"):
+    with caplog.at_level(logging.WARNING, logger="hil.validate.dyno"):
         r = dyno.validate(tr, short, estimate_time_offset=False)
     assert r.offset_s is None
     assert r.overlap_start_s == 0.0 and r.overlap_end_s == pytest.approx(120.0)
@@ -330,10 +330,10 @@ def test_report_markdown_and_dict():
 
 def test_can_log_is_accepted(tmp_path: Path):
     """A candump log of DYNO_Driver and BMS_Status frames, decoded with the project DBC."""
-    logdecode = pytest.importorskip("hil.logdecode")
+    logdecode = pytest.importorskip("hil.logs.decode")
     if not hasattr(logdecode, "decode_frames"):
-        pytest.skip("hil.logdecode.decode_frames not there yet")
-    codec = pytest.importorskip("hil.codec")
+        pytest.skip("hil.logs.decode.decode_frames not there yet")
+    codec = pytest.importorskip("hil.can.codec")
     db = codec.load_dbc()
     lines = []
     for k in range(50):
@@ -380,9 +380,9 @@ def test_sample_is_plainly_synthetic():
 
 
 def test_validate_command_on_the_sample(tmp_path: Path, capsys):
-    pytest.importorskip("hil.offline")
+    pytest.importorskip("hil.sim.offline")
     from hil.cli import main
-    from hil.rerun_log import read_rrd
+    from hil.rerun.log import read_rrd
 
     rrd = tmp_path / "run.rrd"  # `--rerun save` without a path: the run's --out folder
     argv = ["validate", "--dyno", str(SAMPLE), "--cycle", "nedc", "--strategy", "even"]

@@ -16,8 +16,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hil.codec import e2e_crc, load_dbc
-from hil.offline import energy_terms_kwh, simulate
+from hil.can.codec import e2e_crc, load_dbc
+from hil.sim.offline import energy_terms_kwh, simulate
 from tests.sims import base_config
 
 pytestmark = pytest.mark.vcan

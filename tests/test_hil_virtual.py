@@ -16,9 +16,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hil.bus import open_bus
-from hil.nodes import PeerLost, PlantNode, Stopped, VcuNode
-from hil.offline import energy_terms_kwh, simulate
+from hil.can.bus import open_bus
+from hil.rig.nodes import PeerLost, PlantNode, Stopped, VcuNode
+from hil.sim.offline import energy_terms_kwh, simulate
 from tests.sims import base_config
 from vcu_sim.interface import Mode
 
@@ -130,7 +130,7 @@ def test_stuck_counter_is_refused_then_recovers() -> None:
         if name == "VCU_BrakeCmd" and k in steps:
             data = bytearray(msg.data)
             data[1] = (data[1] & 0xF0) | 0x5  # counter stuck at 5, CRC made valid again
-            from hil.codec import e2e_crc
+            from hil.can.codec import e2e_crc
 
             data[0] = e2e_crc(msg.arbitration_id, bytes(data))
             return can.Message(arbitration_id=msg.arbitration_id, data=data, is_extended_id=False)

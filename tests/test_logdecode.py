@@ -1,4 +1,4 @@
-"""hil.logdecode: candump parser and python-can readers vs python-can, decoding vs cantools."""
+"""hil.logs.decode: candump parser and python-can readers vs python-can, decoding vs cantools."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hil.codec import e2e_crc, load_dbc
+from hil.can.codec import e2e_crc, load_dbc
 from hil.errors import HilError
-from hil.logdecode import (
+from hil.logs.decode import (
     _payload_crc,
     crc8_j1850_rows,
     decode_log,

@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil.config import load_config
-from hil.data_io import load_efficiency_map
 from hil.errors import HilError
+from hil.sim.config import load_config
+from hil.sim.data_io import load_efficiency_map
 from plant.battery import Battery
 from vcu_sim.strategies import Optimal, feasible_range
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil.offline import energy_terms_kwh
+from hil.sim.offline import energy_terms_kwh
 from tests.sims import CYCLES, DUAL_STRATEGIES, base_config, run
 from vcu_sim.interface import Mode
 from vcu_sim.strategies import Swarm, feasible_range, make_strategy

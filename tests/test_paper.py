@@ -5,7 +5,7 @@ from __future__ import annotations
 import pandas as pd
 import pytest
 
-from hil.paper import calibrate_t_switch, figure17
+from hil.validate.paper import calibrate_t_switch, figure17
 from tests.sims import base_config
 from tests.test_cli_sim import hil
 

@@ -1,4 +1,4 @@
-"""hil.recording: logs that survive SIGKILL, run.json states, run directories; hil replay."""
+"""hil.logs.recording: logs that survive SIGKILL, run.json states, run directories; hil replay."""
 
 from __future__ import annotations
 
@@ -16,8 +16,8 @@ import can
 import pytest
 
 from hil.errors import HilError
-from hil.logdecode import read_frames
-from hil.recording import (
+from hil.logs.decode import read_frames
+from hil.logs.recording import (
     FORMATS,
     Recorder,
     RunInfo,
@@ -66,7 +66,7 @@ def _wait_line(proc: subprocess.Popen[str], timeout: float = 60.0) -> str:
 
 CHILD_KILL = """
     import time, can
-    from hil.recording import Recorder
+    from hil.logs.recording import Recorder
     run_dir, fmt, n, every, interval = {args}
     rec = Recorder(run_dir, fmt, flush_every=int(every), flush_interval_s=float(interval))
     for i in range(int(n)):
@@ -131,7 +131,7 @@ def test_mf4_recording_streams_a_candump_journal(tmp_path: Path) -> None:
 
 CHILD_TERM = """
     import os, sys, time, can
-    from hil.recording import Recorder, RunInfo, terminate_as_interrupt
+    from hil.logs.recording import Recorder, RunInfo, terminate_as_interrupt
     run_dir = {run_dir!r}
     with terminate_as_interrupt(), RunInfo(run_dir, cycle="nedc", strategy="even", seed=7,
                                            powertrain="dual", options={{"step_s": 0.1}},
@@ -232,7 +232,7 @@ def test_terminate_as_interrupt_restores_the_handler() -> None:
 
 
 def test_signals_wait_for_the_frame_being_written(tmp_path: Path) -> None:
-    from hil.recording import _signals_deferred
+    from hil.logs.recording import _signals_deferred
 
     rec = Recorder(tmp_path)
     reached = []
@@ -384,7 +384,7 @@ def _record_vcan0(tmp_path: Path, play: list[str] | None, n: int) -> tuple[Path,
     """Record vcan0 with a Recorder (and candump -L if installed) while ``play`` runs."""
     import shutil
 
-    from hil.bus import open_bus
+    from hil.can.bus import open_bus
     from hil.cli import main
 
     candump = shutil.which("candump")
@@ -411,7 +411,7 @@ def _record_vcan0(tmp_path: Path, play: list[str] | None, n: int) -> tuple[Path,
 
 @pytest.mark.vcan
 def test_replay_onto_vcan0_seen_by_recorder_and_candump(tmp_path: Path) -> None:
-    from hil.bus import socketcan_available
+    from hil.can.bus import socketcan_available
 
     if not socketcan_available("vcan0"):
         pytest.skip("needs SocketCAN vcan0 (run inside scripts/vcan-vm)")
@@ -429,7 +429,7 @@ def test_replay_onto_vcan0_seen_by_recorder_and_candump(tmp_path: Path) -> None:
 def test_canplayer_plays_our_recording(tmp_path: Path) -> None:
     import shutil
 
-    from hil.bus import socketcan_available
+    from hil.can.bus import socketcan_available
 
     canplayer = shutil.which("canplayer")
     if not socketcan_available("vcan0") or canplayer is None:
@@ -458,10 +458,10 @@ def test_run_info_written_field_by_field_is_complete(tmp_path: Path) -> None:
 def test_hil_vcu_records_what_it_sees_and_the_log_replays(tmp_path: Path, capsys) -> None:
     """``hil vcu --record``: the VCU side alone records the bus (both sides' frames) with a
     run.json; the log holds the plant run's frames and replays exactly against the VCU."""
-    from hil.bus import parse_bus_spec
+    from hil.can.bus import parse_bus_spec
     from hil.cli import main
-    from hil.config import load_config
-    from hil.hilrun import run_plant
+    from hil.rig.runner import run_plant
+    from hil.sim.config import load_config
 
     cycle = ROOT / "recordings" / "samples" / "nedc30.csv"
     channel = f"virtual:vrec{time.monotonic_ns()}"

@@ -13,8 +13,8 @@ import pandas as pd
 import pytest
 
 from hil.cli import main
-from hil.logdecode import read_frames
-from hil.replay import VCU_SIGNALS, LogBus
+from hil.logs.decode import read_frames
+from hil.rig.replay import VCU_SIGNALS, LogBus
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = ROOT / "recordings" / "samples"
@@ -314,7 +314,7 @@ def test_log_bus_feeds_the_plant_side_and_ends_the_run() -> None:
     assert {m.arbitration_id for m in got[:-3]} == {0x100, 0x110, 0x112, 0x201, 0x202, 0x211,
                                                     0x212, 0x301, 0x302, 0x311}  # fmt: skip
     assert bus.end_frames_added == 3 and stop.is_set()
-    from hil.codec import Receiver
+    from hil.can.codec import Receiver
 
     rx = Receiver(messages=["DYNO_Sync"])
     names = [rx.feed(m, 0.0) for m in got if m.arbitration_id == 0x100]

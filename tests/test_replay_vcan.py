@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.logdecode import Frames, read_frames
+from hil.logs.decode import Frames, read_frames
 
 pytestmark = pytest.mark.vcan
 

@@ -1,4 +1,4 @@
-"""hil.rerun_hil: a HIL run's plant and VCU log into one recording; decoded logs join it."""
+"""hil.rerun.live: a HIL run's plant and VCU log into one recording; decoded logs join it."""
 
 from __future__ import annotations
 
@@ -14,13 +14,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hil import rerun_hil as rh
-from hil.bus import open_bus
+from hil.can.bus import open_bus
 from hil.cli import build_parser
-from hil.config import load_config
-from hil.logdecode import decode_log
-from hil.nodes import PlantNode, VcuNode
-from hil.rerun_log import RerunOptions, read_rrd
+from hil.logs.decode import decode_log
+from hil.rerun import live as rh
+from hil.rerun.log import RerunOptions, read_rrd
+from hil.rig.nodes import PlantNode, VcuNode
+from hil.sim.config import load_config
 
 ROOT = Path(__file__).resolve().parents[1]
 STEPS = 600  # the 60 s cycle at 0.1 s

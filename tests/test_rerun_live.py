@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hil.rerun_log import DEFAULT_PORT, read_rrd
+from hil.rerun.log import DEFAULT_PORT, read_rrd
 
 ROOT = Path(__file__).resolve().parents[1]
 STEPS = 200  # the 20 s cycle at 0.1 s

@@ -1,4 +1,4 @@
-"""hil.rerun_log: entity table, sinks, batch and live logging, reading .rrd files back."""
+"""hil.rerun.log: entity table, sinks, batch and live logging, reading .rrd files back."""
 
 from __future__ import annotations
 
@@ -15,8 +15,8 @@ import pandas as pd
 import pytest
 import rerun as rr
 
-from hil import rerun_log as rl
 from hil.errors import HilError
+from hil.rerun import log as rl
 
 TRACE_COLUMNS = (
     "time_s, speed_desired_kmh, speed_kmh, distance_m, accel_pedal, brake_cmd, mode, "
@@ -179,7 +179,7 @@ def test_two_processes_one_recording_id_merge(tmp_path: Path):
     for name, cols in (("plant", plant_cols), ("vcu", vcu_cols)):
         path = tmp_path / f"{name}.rrd"
         code = (
-            "import sys, pandas as pd; from pathlib import Path; from hil import rerun_log as rl;"
+            "import sys, pandas as pd; from pathlib import Path; from hil.rerun import log as rl;"
             "df = pd.read_parquet(sys.argv[1]);"
             "rec = rl.open_recording('hil', 'shared-42', rl.RerunOptions(save=Path(sys.argv[2])));"
             "rl.log_trace(rec, df); rl.close_recording(rec)"
@@ -254,7 +254,7 @@ def test_unreachable_viewer_warns_and_run_goes_on(tmp_path: Path, caplog):
     port = _free_port()  # nothing listens there
     path = tmp_path / "u.rrd"
     t0 = time.perf_counter()
-    with caplog.at_level(logging.WARNING, logger="hil.rerun_log"):
+    with caplog.at_level(logging.WARNING, logger="hil.rerun.log"):
         rec = rl.open_recording(
             "hil", "u-1", rl.RerunOptions(save=path, connect=f"127.0.0.1:{port}")
         )
@@ -267,7 +267,7 @@ def test_unreachable_viewer_warns_and_run_goes_on(tmp_path: Path, caplog):
 
 
 def test_unreachable_viewer_only_gives_a_disabled_stream(caplog):
-    with caplog.at_level(logging.WARNING, logger="hil.rerun_log"):
+    with caplog.at_level(logging.WARNING, logger="hil.rerun.log"):
         rec = rl.open_recording("hil", "u-2", rl.RerunOptions(connect=f"127.0.0.1:{_free_port()}"))
     assert not rec.is_enabled()
     rl.log_trace(rec, synthetic_trace(5))  # a no-op, no error
@@ -300,7 +300,7 @@ def test_spawn_without_display_is_one_warning(tmp_path: Path, caplog, monkeypatc
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     path = tmp_path / "s.rrd"
     t0 = time.perf_counter()
-    with caplog.at_level(logging.WARNING, logger="hil.rerun_log"):
+    with caplog.at_level(logging.WARNING, logger="hil.rerun.log"):
         rec = rl.open_recording(
             "hil", "s-1", rl.RerunOptions(save=path, spawn=True), spawn_port=_free_port()
         )

@@ -1,4 +1,4 @@
-"""hil.rerun_native: the batch writer on rerun's native module writes what rerun's Python layer
+"""hil.rerun.native: the batch writer on rerun's native module writes what rerun's Python layer
 writes, without importing that layer once its blueprint capture is cached."""
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ import rerun as rr
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil import rerun_log as rl
-from hil import rerun_native as rn
+from hil.rerun import log as rl
+from hil.rerun import native as rn
 
 from .test_rerun_log import synthetic_trace
 
@@ -59,7 +59,7 @@ def test_warm_cache_writes_without_importing_rerun(tmp_path: Path):
     script = f"""
 import json, sys
 import pandas as pd
-from hil import rerun_log as rl
+from hil.rerun import log as rl
 trace = pd.read_parquet({str(trace_path)!r})
 rec = rl.open_recording("hil", "warm-1", rl.RerunOptions(save=sys.argv[1]), batch=True)
 rl.log_trace(rec, trace)

@@ -13,7 +13,7 @@ from hil.errors import HilError
 from vcu_sim.interface import STRATEGIES
 
 if TYPE_CHECKING:  # building a parser must not import the models (numba: seconds on a slow VM)
-    from hil.config import RunConfig
+    from hil.sim.config import RunConfig
 
 
 def add_config_arguments(
@@ -40,7 +40,7 @@ def add_config_arguments(
 
 def config_from_args(args: argparse.Namespace) -> RunConfig:
     """The configuration the options describe (HilError on a bad value)."""
-    from hil.config import load_config, parse_override
+    from hil.sim.config import load_config, parse_override
 
     ov: dict[str, Any] = dict(parse_override(s) for s in args.set)
     named = {

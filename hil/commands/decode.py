@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from hil.codec import load_dbc
+from hil.can.codec import load_dbc
 from hil.errors import HilError
-from hil.logdecode import CANDUMP_SUFFIX, READER_SUFFIXES, DecodedLog, decode_frames, read_frames
-from hil.rerun_hil import add_hil_rerun_arguments, save_decoded
+from hil.logs.decode import CANDUMP_SUFFIX, READER_SUFFIXES, DecodedLog, decode_frames, read_frames
+from hil.rerun.live import add_hil_rerun_arguments, save_decoded
 
 OUT_SUFFIXES = (".parquet", ".csv")
 

@@ -21,8 +21,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.paper import reproduce
-    from hil.report import write_report
+    from hil.validate.paper import reproduce
+    from hil.validate.report import write_report
 
     cfg = config_from_args(args)
     t0 = time.perf_counter()

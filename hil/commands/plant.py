@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from hil.bus import CLOCKS
+from hil.can.bus import CLOCKS
 from hil.commands._common import add_config_arguments, config_from_args, format_summary, run_dir
-from hil.rerun_hil import add_hil_rerun_arguments, side_rerun
+from hil.rerun.live import add_hil_rerun_arguments, side_rerun
 
 
 def add_bus_arguments(p: argparse.ArgumentParser, *, default_bus: str | None = None) -> None:
@@ -35,8 +35,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.bus import parse_bus_spec
-    from hil.hilrun import StopOnSignal, check_bus_usable, run_plant
+    from hil.can.bus import parse_bus_spec
+    from hil.rig.runner import StopOnSignal, check_bus_usable, run_plant
 
     cfg = config_from_args(args)
     spec = parse_bus_spec(args.bus)

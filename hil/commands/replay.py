@@ -1,7 +1,7 @@
 """``hil replay LOG --bus SPEC [--speed X]`` and ``hil replay LOG --vcu [config] [--report F]``.
 
 Bus playback (``--bus``) sends every data frame of the log onto a bus with its recorded timing.
-Open-loop VCU replay (``--vcu``, :mod:`hil.replay`) feeds the recorded plant frames to the VCU
+Open-loop VCU replay (``--vcu``, :mod:`hil.rig.replay`) feeds the recorded plant frames to the VCU
 logic and compares its commands with the recorded VCU frames, step by step: exit 0 when they are
 identical, 1 when they differ, 2 on bad input.
 """
@@ -18,14 +18,14 @@ from typing import TYPE_CHECKING, Any
 
 import can
 
-from hil.bus import CLOCKS, open_bus
+from hil.can.bus import CLOCKS, open_bus
 from hil.commands._common import add_config_arguments
 from hil.errors import HilError
-from hil.logdecode import Frames, read_frames
-from hil.rerun_hil import add_hil_rerun_arguments, save_frames
+from hil.logs.decode import Frames, read_frames
+from hil.rerun.live import add_hil_rerun_arguments, save_frames
 
 if TYPE_CHECKING:
-    from hil.replay import ReplayResult
+    from hil.rig.replay import ReplayResult
 
 EXIT_IDENTICAL, EXIT_DIFFER = 0, 1
 #: Configuration options (argparse dests) that only apply to ``--vcu``.
@@ -132,7 +132,7 @@ def _replay_on_bus(args: argparse.Namespace, frames: Frames, speed: float) -> in
 
 def _replay_vcu(args: argparse.Namespace) -> int:
     from hil.commands._common import write_json
-    from hil.replay import config_for_log, dbc_mismatch, read_run_json, replay_vcu
+    from hil.rig.replay import config_for_log, dbc_mismatch, read_run_json, replay_vcu
 
     log = Path(args.log)
     frames = read_frames(log)  # checks the suffix, emptiness and readability first

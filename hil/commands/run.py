@@ -13,7 +13,7 @@ from hil.commands._common import (
     run_dir,
 )
 from hil.commands.plant import add_bus_arguments
-from hil.rerun_hil import add_hil_rerun_arguments, run_rerun
+from hil.rerun.live import add_hil_rerun_arguments, run_rerun
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -31,7 +31,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.hilrun import StopOnSignal, check_bus_usable, resolve_bus, run_processes, run_threads
+    from hil.rig.runner import (
+        StopOnSignal,
+        check_bus_usable,
+        resolve_bus,
+        run_processes,
+        run_threads,
+    )
 
     cfg = config_from_args(args)
     spec, notice = resolve_bus(args.bus)
@@ -58,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     if sig.reason:
         print(f"hil run: stopped by {sig.reason}")
     if code == 0 and s:
-        from hil.offline import add_single_reference
+        from hil.sim.offline import add_single_reference
 
         add_single_reference(cfg, s)
     mode = "threads" if in_process else "two processes"

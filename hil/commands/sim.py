@@ -13,8 +13,8 @@ from hil.commands._common import (
     run_dir,
     write_json,
 )
-from hil.offline import SimResult, add_single_reference, simulate
-from hil.rerun_hil import add_hil_rerun_arguments, resolve_save
+from hil.rerun.live import add_hil_rerun_arguments, resolve_save
+from hil.sim.offline import SimResult, add_single_reference, simulate
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     write_json(out / "summary.json", {**s, "config": cfg.source})
     opts = getattr(args, "rerun", None)
     if opts is not None and opts.enabled:
-        from hil.rerun_log import close_recording, log_trace, open_recording
+        from hil.rerun.log import close_recording, log_trace, open_recording
 
         opts = resolve_save(opts, out / "run.rrd")
         rec = open_recording("hil", getattr(args, "rerun_recording_id", None), opts, batch=True)

@@ -16,8 +16,15 @@ import numpy as np
 import pandas as pd
 
 from hil.commands._common import add_config_arguments, config_from_args, run_dir, write_json
-from hil.dyno import DynoData, ValidationReport, load_dyno, load_map_file, parse_mapping, validate
-from hil.rerun_hil import add_hil_rerun_arguments, resolve_save
+from hil.rerun.live import add_hil_rerun_arguments, resolve_save
+from hil.validate.dyno import (
+    DynoData,
+    ValidationReport,
+    load_dyno,
+    load_map_file,
+    parse_mapping,
+    validate,
+)
 
 log = logging.getLogger(__name__)
 
@@ -143,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
     dyno = load_dyno(args.dyno, columns, units)  # before the simulation: fail fast
     cfg = config_from_args(args)
 
-    from hil.offline import simulate
+    from hil.sim.offline import simulate
 
     result = simulate(cfg)
     s = result.summary
@@ -177,7 +184,7 @@ def run(args: argparse.Namespace) -> int:
 
     opts = resolve_save(args.rerun, out / "run.rrd")
     if opts.enabled:
-        from hil.rerun_log import close_recording, log_trace, open_recording
+        from hil.rerun.log import close_recording, log_trace, open_recording
 
         rec = open_recording("hil", args.rerun_recording_id, opts, batch=True)
         log_trace(rec, result.trace)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from hil import bus
+from hil.can import bus
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

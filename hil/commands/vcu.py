@@ -7,7 +7,7 @@ from pathlib import Path
 
 from hil.commands._common import add_config_arguments, config_from_args, run_dir, write_json
 from hil.commands.plant import add_bus_arguments
-from hil.rerun_hil import add_hil_rerun_arguments, side_rerun
+from hil.rerun.live import add_hil_rerun_arguments, side_rerun
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -30,9 +30,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.bus import parse_bus_spec
-    from hil.hilrun import StopOnSignal, check_bus_usable, run_vcu
-    from hil.rerun_log import default_save_path
+    from hil.can.bus import parse_bus_spec
+    from hil.rerun.log import default_save_path
+    from hil.rig.runner import StopOnSignal, check_bus_usable, run_vcu
 
     cfg = config_from_args(args)
     spec = parse_bus_spec(args.bus)

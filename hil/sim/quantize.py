@@ -8,7 +8,7 @@ from dataclasses import fields
 
 import cantools
 
-from hil.codec import Encoder, _decode_fast, fill_dataclass, load_dbc, messages_for_fields
+from hil.can.codec import Encoder, _decode_fast, fill_dataclass, load_dbc, messages_for_fields
 from vcu_sim.interface import VcuInputs, VcuOutputs
 
 

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from hil.config import RunConfig
+from hil.sim.config import RunConfig
 from plant.cycle import Cycle
 from plant.model import Plant, PlantState, Sensed, StepRecord
 from vcu_sim.interface import Mode, VcuOutputs
@@ -89,7 +89,7 @@ def simulate(
     rounding, clamping): the run then sees exactly what a HIL run over CAN sees."""
     q = None
     if quantize:
-        from hil.quantize import DbcQuantizer
+        from hil.sim.quantize import DbcQuantizer
 
         q = DbcQuantizer()
     cycle = cycle or cfg.cycle()

@@ -1,5 +1,5 @@
 """Reproduce the paper's results: Table 5, the rule calibration, Figure 17, the Table 4 trade-off,
-the validation case and the compute time, as data (plots and Markdown in ``hil.report``)."""
+the validation case and the compute time, as data (plots and Markdown in ``hil.validate.report``)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import numpy as np
 import pandas as pd
 from scipy.optimize import minimize_scalar
 
-from hil.config import RunConfig
-from hil.offline import SimResult, simulate, single_config, with_strategy
+from hil.sim.config import RunConfig
+from hil.sim.offline import SimResult, simulate, single_config, with_strategy
 from vcu_sim.strategies import Optimal, Rule, Swarm, feasible_range
 
 #: The paper's Table 5: (motor loss kWh, consumption kWh/100 km, saving %) per cycle.

@@ -931,7 +931,7 @@ def _extract(w: np.ndarray, sp: _SignalPlan) -> np.ndarray:
 
 def _load_db(db: Any) -> Any:
     if isinstance(db, (str, Path)):
-        from hil.codec import load_dbc
+        from hil.can.codec import load_dbc
 
         return load_dbc(db)
     return db
@@ -1082,7 +1082,7 @@ def _decode_slow(
 def decode_log(path: str | Path, db: Any = None, *, check_e2e: bool = True) -> DecodedLog:
     """``read_frames`` then ``decode_frames`` (``db`` None: the project DBC)."""
     if db is None:
-        from hil.codec import load_dbc
+        from hil.can.codec import load_dbc
 
         db = load_dbc()
     return decode_frames(read_frames(path), _load_db(db), check_e2e=check_e2e)

@@ -35,7 +35,7 @@ if TYPE_CHECKING:  # rerun is imported when first used: `hil --help` and option 
     import rerun as rr
     import rerun.blueprint as rrb
 
-    from hil.rerun_native import NativeRecording
+    from hil.rerun.native import NativeRecording
 
 log = logging.getLogger(__name__)
 
@@ -238,12 +238,12 @@ def open_recording(
     sinks. With no sink at all the returned stream is disabled (logging is a no-op).
 
     ``batch=True`` (a caller that only uses :func:`log_trace` and :func:`close_recording`) with
-    the default blueprint and no ``spawn`` returns a :class:`hil.rerun_native.NativeRecording`
-    when :func:`hil.rerun_native.available`: the same file without importing rerun's Python
+    the default blueprint and no ``spawn`` returns a :class:`hil.rerun.native.NativeRecording`
+    when :func:`hil.rerun.native.available`: the same file without importing rerun's Python
     layer."""
     recording_id = recording_id or new_recording_id()
     if batch and blueprint is None and not options.spawn:
-        from hil import rerun_native
+        from hil.rerun import native as rerun_native
 
         if rerun_native.available():
             return _open_native(app_id, recording_id, options)
@@ -314,8 +314,8 @@ def _log_opened(recording_id: str, options: RerunOptions, urls: Sequence[str]) -
 
 
 def _open_native(app_id: str, recording_id: str, options: RerunOptions) -> NativeRecording:
-    """:func:`open_recording` for batch callers, through :mod:`hil.rerun_native`."""
-    from hil import rerun_native
+    """:func:`open_recording` for batch callers, through :mod:`hil.rerun.native`."""
+    from hil.rerun import native as rerun_native
 
     save = _save_path(options.save) if options.save is not None else None
     url = _connect_url(options)

@@ -3,7 +3,7 @@
 :class:`LogBus` is an in-memory ``can.BusABC``: ``recv()`` hands out the recorded frames the VCU
 received during the run (everything but the VCU's own frames, in log order, DYNO_Sync included)
 and ``send()`` keeps what the VCU answers. :func:`replay_vcu` runs an unchanged
-:class:`hil.nodes.VcuNode` in lock-step mode on it; when the log ends without a DYNO_Sync END
+:class:`hil.rig.nodes.VcuNode` in lock-step mode on it; when the log ends without a DYNO_Sync END
 frame, the bus adds END frames so the node finishes. :func:`compare` matches the recorded and
 the replayed VCU frames per step (by the step echo signals; VCU_Status, which has none, by the
 VCU_Demand frame that follows it) and gives, per VCU signal, the largest and RMS difference, the
@@ -34,13 +34,13 @@ import can
 import numpy as np
 import pandas as pd
 
-from hil.bus import CLOCKS
-from hil.codec import Encoder, load_dbc, messages_for_fields
-from hil.config import DEFAULT_CONFIG, RunConfig, load_config
+from hil.can.bus import CLOCKS
+from hil.can.codec import Encoder, load_dbc, messages_for_fields
 from hil.errors import HilError
-from hil.logdecode import Frames, Problems, crc8_j1850_rows, decode_frames
-from hil.nodes import END, STEP_ECHO, SYNC, VCU_MESSAGES, Stopped, VcuNode
-from hil.recording import RUN_JSON
+from hil.logs.decode import Frames, Problems, crc8_j1850_rows, decode_frames
+from hil.logs.recording import RUN_JSON
+from hil.rig.nodes import END, STEP_ECHO, SYNC, VCU_MESSAGES, Stopped, VcuNode
+from hil.sim.config import DEFAULT_CONFIG, RunConfig, load_config
 from vcu_sim.interface import VcuOutputs
 
 __all__ = [
@@ -153,7 +153,7 @@ class LogBus(can.BusABC):
             msg = self._tail[self.end_frames_added]
             self.end_frames_added += 1
             return msg, False
-        self.stop.set()  # nothing left: a node still waiting stops (hil.nodes.Stopped)
+        self.stop.set()  # nothing left: a node still waiting stops (hil.rig.nodes.Stopped)
         return None, False
 
     def _next(self) -> can.Message:
@@ -625,7 +625,7 @@ def config_for_log(
     False for --no-regen). Returns (config, settings used, where each came from: "run.json",
     "command line" or "TOML"). Without run.json, strategy and seed must be given.
     """
-    from hil.config import parse_override
+    from hil.sim.config import parse_override
 
     run_json = log.parent / RUN_JSON
     doc = read_run_json(log)

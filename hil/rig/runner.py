@@ -18,15 +18,15 @@ from typing import TYPE_CHECKING, Any
 import can
 import pandas as pd
 
-from hil.bus import BusSpec, open_bus, parse_bus_spec, socketcan_available
+from hil.can.bus import BusSpec, open_bus, parse_bus_spec, socketcan_available
 from hil.commands._common import write_json
-from hil.config import RunConfig
 from hil.errors import HilError
-from hil.nodes import PeerLost, PlantNode, Stopped, VcuNode
-from hil.recording import Recorder, RunInfo, interrupt_reason
+from hil.logs.recording import Recorder, RunInfo, interrupt_reason
+from hil.rig.nodes import PeerLost, PlantNode, Stopped, VcuNode
+from hil.sim.config import RunConfig
 
 if TYPE_CHECKING:
-    from hil.rerun_hil import HilRerun
+    from hil.rerun.live import HilRerun
 
 log = logging.getLogger(__name__)
 
@@ -102,7 +102,7 @@ def run_plant(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path, *, recor
               **kw: Any) -> tuple[int, dict[str, Any]]:  # fmt: skip
     """The plant side alone on a bus; writes the trace and summary; returns (exit code, summary).
     With ``rerun``, its steps are logged live (costs in the summary, ``rerun_plant_*``)."""
-    from hil.rerun_hil import attach
+    from hil.rerun.live import attach
 
     code, summary = EXIT_OK, {}
     bus = open_bus(bus_spec, receive_own_messages=False)
@@ -179,7 +179,7 @@ def run_vcu(cfg: RunConfig, bus_spec: BusSpec, clock: str, *, stop: threading.Ev
     """The VCU side alone on a bus until the plant says the run is over. With ``rerun``, its
     steps are logged live (costs in the report, ``rerun_vcu_*``). With ``record`` (a log format)
     every frame on the bus goes to ``out`` with a run.json, as the plant side records."""
-    from hil.rerun_hil import attach
+    from hil.rerun.live import attach
 
     if record and out is None:
         raise HilError("hil vcu --record: needs an output folder (--out)")

@@ -31,7 +31,7 @@ log = logging.getLogger(__name__)
 #: Logical fields of a dyno recording; time and speed are required.
 FIELDS = ("time", "speed", "soc", "current", "voltage")
 REQUIRED = ("time", "speed")
-#: Suffixes read as CAN logs (decoded through ``hil.logdecode`` with the project DBC).
+#: Suffixes read as CAN logs (decoded through ``hil.logs.decode`` with the project DBC).
 CAN_LOG_SUFFIXES = (".log", ".asc", ".blf", ".mf4", ".trc")
 TABLE_SUFFIXES = (".csv", ".txt", ".xlsx", ".xlsm")
 
@@ -96,7 +96,7 @@ class DynoData:
         return float(self.time_s[-1] - self.time_s[0]) if len(self.time_s) else 0.0
 
     def to_frame(self) -> pd.DataFrame:
-        """The rerun columns (``hil.rerun_log.CHANNELS``): ``time_s``, ``speed_dyno_kmh``,
+        """The rerun columns (``hil.rerun.log.CHANNELS``): ``time_s``, ``speed_dyno_kmh``,
         ``soc_dyno``, ``battery_current_dyno_a``, ``battery_voltage_dyno_v`` (those present)."""
         df = pd.DataFrame({"time_s": self.time_s, "speed_dyno_kmh": self.speed_kmh})
         for name, arr in (
@@ -244,10 +244,10 @@ def _read_xlsx(p: Path) -> tuple[pd.DataFrame, list[str]]:
 
 def _read_can_log(p: Path, resample_s: float) -> tuple[pd.DataFrame, list[str]]:
     try:
-        from hil import logdecode
-        from hil.codec import load_dbc
+        from hil.can.codec import load_dbc
+        from hil.logs import decode as logdecode
     except ImportError as exc:
-        raise HilError(f"dyno file {p}: CAN logs need hil.logdecode ({exc})") from None
+        raise HilError(f"dyno file {p}: CAN logs need hil.logs.decode ({exc})") from None
     frames = logdecode.read_frames(p)
     decoded = logdecode.decode_frames(frames, load_dbc())
     wide = decoded.to_wide(resample_s)

@@ -12,8 +12,8 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from hil.data_io import DATA_DIR, load_cycle, load_efficiency_map, load_torque_limits
 from hil.errors import HilError
+from hil.sim.data_io import DATA_DIR, load_cycle, load_efficiency_map, load_torque_limits
 from plant.battery import BatteryParams
 from plant.brakes import BrakeParams
 from plant.cycle import Cycle, cap_clip, cap_keep_distance

@@ -7,8 +7,8 @@ from the Python layer is small: the default blueprint and the series styles (sta
 messages) and the scalar columns (one arrow chunk per entity). So:
 
 - the blueprint and the styles are captured once from rerun's own Python layer (the exact
-  ``log_arrow_msg`` calls it makes for :func:`hil.rerun_log.default_blueprint` and
-  :func:`hil.rerun_log.log_series_styles`), cached as an Arrow IPC file keyed by the rerun
+  ``log_arrow_msg`` calls it makes for :func:`hil.rerun.log.default_blueprint` and
+  :func:`hil.rerun.log.log_series_styles`), cached as an Arrow IPC file keyed by the rerun
   version and the blueprint's definition, and replayed natively;
 - the columns go straight to ``send_arrow_chunk`` with the types ``rr.Scalars.columns`` makes.
 
@@ -122,7 +122,7 @@ def capture(
     if not any(m.stream == "blueprint" and m.components for m in messages):
         raise RuntimeError(
             f"rerun-sdk {rerun_version()}: building the blueprint made no log_arrow_msg call to "
-            "capture; this version is not one hil.rerun_native supports (HIL_RERUN_NATIVE=0)"
+            "capture; this version is not one hil.rerun.native supports (HIL_RERUN_NATIVE=0)"
         )
     return messages
 
@@ -222,7 +222,7 @@ def cached_messages(
 class NativeRecording:
     """A recording stream on ``rerun_bindings``: file and viewer sinks, a replayed blueprint and
     statics, scalar columns. Has the ``flush``/``disconnect``/``is_enabled`` that
-    :func:`hil.rerun_log.close_recording` uses."""
+    :func:`hil.rerun.log.close_recording` uses."""
 
     def __init__(
         self,

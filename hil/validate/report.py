@@ -12,8 +12,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from hil.offline import energy_terms_kwh  # noqa: E402
-from hil.paper import PAPER_FIG17, PAPER_LOSS_REDUCTION, PaperResults  # noqa: E402
+from hil.sim.offline import energy_terms_kwh  # noqa: E402
+from hil.validate.paper import PAPER_FIG17, PAPER_LOSS_REDUCTION, PaperResults  # noqa: E402
 
 STRATEGY_COLORS = {"even": "tab:blue", "rule": "tab:orange", "anlpso": "tab:green",
                    "optimal": "black", "single": "tab:red"}  # fmt: skip

@@ -1,9 +1,9 @@
 """Rerun logging of HIL runs (``hil run``, ``hil plant``, ``hil vcu``) and of decoded CAN logs
-(``hil decode``), on top of :mod:`hil.rerun_log`.
+(``hil decode``), on top of :mod:`hil.rerun.log`.
 
 - One recording per HIL run: ``hil run`` picks the recording id and gives it to both sides
   (``--rerun-recording-id``); each side has its own sinks (``<run folder>/plant.rrd`` and
-  ``vcu.rrd``, and/or the same viewer), which :func:`hil.rerun_log.read_rrd` reads as one.
+  ``vcu.rrd``, and/or the same viewer), which :func:`hil.rerun.log.read_rrd` reads as one.
 - Live, from the nodes' ``on_step`` hooks (:func:`attach`): the plant logs its per-step trace
   entities (``vehicle/speed/actual``, ``em1/torque``, ``battery/soc``, ...), the VCU what it
   decided (``vcu/alpha``, ``vcu/mode``, ..., ``vcu/em1_torque_cmd``) and what it saw
@@ -30,16 +30,16 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from hil import rerun_log as rl
 from hil.errors import HilError
-from hil.rerun_log import TIMELINE, RerunOptions
+from hil.rerun import log as rl
+from hil.rerun.log import TIMELINE, RerunOptions
 
 if TYPE_CHECKING:
     import rerun as rr
     import rerun.blueprint as rrb
 
-    from hil.logdecode import DecodedLog
-    from hil.nodes import PlantNode, VcuNode
+    from hil.logs.decode import DecodedLog
+    from hil.rig.nodes import PlantNode, VcuNode
 
 log = logging.getLogger(__name__)
 
@@ -129,7 +129,7 @@ def _blueprint(views: Iterable[tuple[str, str, Sequence[str]]], timeline: str) -
 
 
 def hil_blueprint() -> rrb.Blueprint:
-    """The default blueprint (:data:`hil.rerun_log.BLUEPRINT_VIEWS`) plus :data:`HIL_VIEWS`."""
+    """The default blueprint (:data:`hil.rerun.log.BLUEPRINT_VIEWS`) plus :data:`HIL_VIEWS`."""
     views = [(tab, title, [f"/{e}" for e in ents])
              for tab, title, ents in (*rl.BLUEPRINT_VIEWS, *HIL_VIEWS)]  # fmt: skip
     return _blueprint(views, TIMELINE)
@@ -435,7 +435,7 @@ def attach(node: PlantNode | VcuNode, rerun: HilRerun | None) -> LiveLog | None:
     existing hook is still called). None when ``rerun`` has no sink for this side.
 
     Call :meth:`LiveLog.close` when the node has stopped."""
-    from hil.nodes import PlantNode
+    from hil.rig.nodes import PlantNode
 
     if rerun is None:
         return None
@@ -590,10 +590,10 @@ def save_frames(
     recording_id: str | None,
     dbc: str | Path | None = None,
 ) -> str:
-    """:func:`save_decoded` of raw :class:`hil.logdecode.Frames` (decoded with ``dbc``, default
+    """:func:`save_decoded` of raw :class:`hil.logs.decode.Frames` (decoded with ``dbc``, default
     the project's), e.g. the log ``hil replay`` plays. A line to print."""
-    from hil.codec import load_dbc
-    from hil.logdecode import decode_frames
+    from hil.can.codec import load_dbc
+    from hil.logs.decode import decode_frames
 
     db = load_dbc(dbc)
     return save_decoded(log_path, decode_frames(frames, db), options, recording_id, db)

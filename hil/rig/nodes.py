@@ -20,10 +20,10 @@ from typing import Any
 import can
 import numpy as np
 
-from hil.bus import CLOCKS
-from hil.codec import Encoder, Receiver, fill_dataclass, load_dbc
-from hil.config import RunConfig
-from hil.offline import build_plant, build_vcu, records_to_trace, summarize
+from hil.can.bus import CLOCKS
+from hil.can.codec import Encoder, Receiver, fill_dataclass, load_dbc
+from hil.sim.config import RunConfig
+from hil.sim.offline import build_plant, build_vcu, records_to_trace, summarize
 from plant.model import StepRecord
 from vcu_sim.interface import Mode, VcuInputs, VcuOutputs
 from vcu_sim.strategies import warm_up

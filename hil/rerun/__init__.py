@@ -1,0 +1,1 @@
+"""rerun-sdk logging: the entity table and blueprint, batch and live logging, the native batch writer."""

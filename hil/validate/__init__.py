@@ -1,0 +1,1 @@
+"""Validation against measurements and the paper: dynamometer data, comparison, the paper report."""
