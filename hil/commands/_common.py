@@ -3,17 +3,33 @@
 from __future__ import annotations
 
 import argparse
-import json
-import math
-import time
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from hil.can.bus import CLOCKS
 from hil.errors import HilError
+from hil.logs.rundir import run_dir, write_json
 from vcu_sim.interface import STRATEGIES
+
+__all__ = [
+    "add_bus_arguments",
+    "add_config_arguments",
+    "config_argv",
+    "config_from_args",
+    "format_summary",
+    "run_dir",  # from hil.logs.rundir, for the commands
+    "write_json",  # from hil.logs.rundir, for the commands
+]
 
 if TYPE_CHECKING:  # building a parser must not import the models (numba: seconds on a slow VM)
     from hil.sim.config import RunConfig
+
+
+def add_bus_arguments(p: argparse.ArgumentParser, *, default_bus: str | None = None) -> None:
+    """--bus and --clock, shared by plant, vcu and run."""
+    p.add_argument("--bus", default=default_bus, metavar="SPEC",
+                   help="socketcan:vcan0 | socketcan:can0 | virtual:<name>")  # fmt: skip
+    p.add_argument("--clock", choices=CLOCKS, default="lockstep",
+                   help="lockstep: plant is the time master (default); realtime: monotonic deadlines")  # fmt: skip
 
 
 def add_config_arguments(
@@ -93,18 +109,6 @@ def _float(text: str, option: str) -> float:
         raise HilError(f"{option} {text!r}: expected a number") from None
 
 
-def run_dir(root: str | Path, kind: str, *names: str) -> Path:
-    """A new, unique output folder ``<root>/<YYYYmmdd-HHMMSS>-<kind>-<names>``."""
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    base = Path(root) / "-".join([stamp, kind, *[n.replace("@", "_") for n in names]])
-    path, i = base, 1
-    while path.exists():
-        i += 1
-        path = base.with_name(f"{base.name}-{i}")
-    path.mkdir(parents=True)
-    return path
-
-
 SUMMARY_LABELS = {
     "cycle": ("cycle", ""),
     "strategy": ("strategy", ""),
@@ -139,13 +143,3 @@ def format_summary(summary: dict[str, Any]) -> str:
             v = f"{v:.4g}" if abs(v) < 1e-3 or abs(v) >= 1e4 else f"{v:.4f}".rstrip("0").rstrip(".")
         lines.append(f"  {label:<42} {v} {unit}".rstrip())
     return "\n".join(lines)
-
-
-def write_json(path: Path, data: dict[str, Any]) -> None:
-    """JSON with NaN written as null, atomically (tmp + rename)."""
-    clean = {
-        k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in data.items()
-    }
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(clean, indent=2, default=str) + "\n")
-    tmp.replace(path)

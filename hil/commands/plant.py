@@ -5,17 +5,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from hil.can.bus import CLOCKS
-from hil.commands._common import add_config_arguments, config_from_args, format_summary, run_dir
+from hil.commands._common import (
+    add_bus_arguments,
+    add_config_arguments,
+    config_from_args,
+    format_summary,
+    run_dir,
+)
 from hil.rerun.live import add_hil_rerun_arguments, side_rerun
-
-
-def add_bus_arguments(p: argparse.ArgumentParser, *, default_bus: str | None = None) -> None:
-    """--bus and --clock, shared by plant, vcu and run."""
-    p.add_argument("--bus", default=default_bus, metavar="SPEC",
-                   help="socketcan:vcan0 | socketcan:can0 | virtual:<name>")  # fmt: skip
-    p.add_argument("--clock", choices=CLOCKS, default="lockstep",
-                   help="lockstep: plant is the time master (default); realtime: monotonic deadlines")  # fmt: skip
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -6,13 +6,13 @@ from __future__ import annotations
 import argparse
 
 from hil.commands._common import (
+    add_bus_arguments,
     add_config_arguments,
     config_argv,
     config_from_args,
     format_summary,
     run_dir,
 )
-from hil.commands.plant import add_bus_arguments
 from hil.rerun.live import add_hil_rerun_arguments, run_rerun
 
 

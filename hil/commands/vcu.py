@@ -5,8 +5,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from hil.commands._common import add_config_arguments, config_from_args, run_dir, write_json
-from hil.commands.plant import add_bus_arguments
+from hil.commands._common import (
+    add_bus_arguments,
+    add_config_arguments,
+    config_from_args,
+    run_dir,
+    write_json,
+)
 from hil.rerun.live import add_hil_rerun_arguments, side_rerun
 
 

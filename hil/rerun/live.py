@@ -23,10 +23,10 @@ import logging
 import math
 import operator
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -39,7 +39,6 @@ if TYPE_CHECKING:
     import rerun.blueprint as rrb
 
     from hil.logs.decode import DecodedLog
-    from hil.rig.nodes import PlantNode, VcuNode
 
 log = logging.getLogger(__name__)
 
@@ -430,19 +429,26 @@ def _open(side: str, rerun: HilRerun, entities: Sequence[str]) -> LiveLog | None
     return LiveLog(side, rec, sender, rerun.recording_id, batch)
 
 
-def attach(node: PlantNode | VcuNode, rerun: HilRerun | None) -> LiveLog | None:
+class Node(Protocol):
+    """What :func:`attach` needs of a HIL node (``hil.rig.nodes.PlantNode`` or ``VcuNode``):
+    its side, its clock and its per-step hook. rerun sits below the rig, so it names no class."""
+
+    side: str  # "plant" | "vcu"
+    clock_mode: str
+    on_step: Callable[..., None] | None
+
+
+def attach(node: Node, rerun: HilRerun | None) -> LiveLog | None:
     """Log ``node``'s steps live into the run's recording through its ``on_step`` hook (an
     existing hook is still called). None when ``rerun`` has no sink for this side.
 
     Call :meth:`LiveLog.close` when the node has stopped."""
-    from hil.rig.nodes import PlantNode
-
     if rerun is None:
         return None
     lockstep = node.clock_mode == "lockstep"
     previous = node.on_step
     clock = time.perf_counter
-    if isinstance(node, PlantNode):
+    if node.side == "plant":
         channels = _plant_channels()
         live = _open("plant", rerun, [e for _, e, _ in channels])
         if live is None:

@@ -101,6 +101,8 @@ def _sleep_until(t: float, clock: Callable[[], float], stop: threading.Event) ->
 class PlantNode:
     """The vehicle on the dyno with its controllers, playing the configured cycle on a bus."""
 
+    side = "plant"
+
     def __init__(
         self,
         cfg: RunConfig,
@@ -350,6 +352,8 @@ class PlantNode:
 
 class VcuNode:
     """The VCU application on a bus: reads plant frames, steps the VCU, sends its commands."""
+
+    side = "vcu"
 
     def __init__(
         self,

@@ -19,9 +19,9 @@ import can
 import pandas as pd
 
 from hil.can.bus import BusSpec, open_bus, parse_bus_spec, socketcan_available
-from hil.commands._common import write_json
 from hil.errors import HilError
 from hil.logs.recording import Recorder, RunInfo, interrupt_reason
+from hil.logs.rundir import write_json
 from hil.rig.nodes import PeerLost, PlantNode, Stopped, VcuNode
 from hil.sim.config import RunConfig
 
