@@ -313,7 +313,7 @@ def _log_with_gaps(tmp_path: Path, n: int = 21, gap_s: float = 0.01) -> Path:
 
 @pytest.mark.parametrize("speed", [1.0, 2.0, 0.0])
 def test_play_keeps_the_recorded_timing(tmp_path: Path, speed: float) -> None:
-    from hil.commands.replay import play
+    from hil.logs.playback import play
 
     log = _log_with_gaps(tmp_path)  # frames 10 ms apart, 0.2 s span
     frames = read_frames(log)
@@ -336,7 +336,7 @@ def test_play_keeps_the_recorded_timing(tmp_path: Path, speed: float) -> None:
 
 
 def test_play_with_a_fake_clock_sleeps_to_absolute_deadlines(tmp_path: Path) -> None:
-    from hil.commands.replay import play
+    from hil.logs.playback import play
 
     frames = read_frames(_log_with_gaps(tmp_path, n=4, gap_s=0.5))
     now = [100.0]

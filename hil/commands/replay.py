@@ -9,19 +9,14 @@ identical, 1 when they differ, 2 on bad input.
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import threading
-import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
-
-import can
 
 from hil.can.bus import CLOCKS, open_bus
 from hil.commands._common import add_config_arguments
 from hil.errors import HilError
 from hil.logs.decode import Frames, read_frames
+from hil.logs.playback import check_speed, play
 from hil.rerun.live import add_hil_rerun_arguments, save_frames
 
 if TYPE_CHECKING:
@@ -93,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
     given += ["--clock"] if args.clock else []
     if given:
         raise HilError(f"{given[0]}: only with --vcu (bus playback sends the log as it is)")
-    speed = _check_speed(1.0 if args.speed is None else args.speed)
+    speed = check_speed(1.0 if args.speed is None else args.speed)
     frames = read_frames(args.log)
     code = _replay_on_bus(args, frames, speed)
     _log_to_rerun(args, frames)
@@ -104,12 +99,6 @@ def _log_to_rerun(args: argparse.Namespace, frames: Frames) -> None:
     """With --rerun: the played log, as ``hil decode --rerun`` logs it."""
     if args.rerun.enabled:
         print(save_frames(args.log, frames, args.rerun, args.rerun_recording_id))
-
-
-def _check_speed(speed: float) -> float:
-    if not speed >= 0 or speed == float("inf"):
-        raise HilError(f"--speed {speed}: expected a number >= 0 (0: as fast as possible)")
-    return float(speed)
 
 
 def _replay_on_bus(args: argparse.Namespace, frames: Frames, speed: float) -> int:
@@ -253,75 +242,3 @@ def _report_lines(
             f"{k * comp.dt_s:.1f} s (step {k}): {', '.join(s.signal for s in bad)}"
         )
     return lines
-
-
-@dataclasses.dataclass(frozen=True)
-class PlaybackStats:
-    """How a playback went: frames sent, wall time, and how late frames left their deadline."""
-
-    frames: int
-    wall_s: float
-    log_span_s: float
-    max_late_s: float
-    mean_late_s: float
-
-
-def play(
-    frames: Frames,
-    bus: can.BusABC,
-    *,
-    speed: float = 1.0,
-    stop: threading.Event | None = None,
-    clock: Callable[[], float] = time.perf_counter,
-    sleep: Callable[[float], None] = time.sleep,
-) -> PlaybackStats:
-    """Send ``frames`` in order onto ``bus``, frame i at ``start + (t_i - t_0) / speed``.
-
-    Absolute deadlines (no drift accumulates); a frame whose deadline has passed (including
-    timestamps that go backwards) is sent at once. ``speed`` 0: no waiting. ``stop`` ends early.
-    Send failures raise HilError naming the frame's line.
-    """
-    speed = _check_speed(speed)
-    n = len(frames)
-    if n == 0:
-        return PlaybackStats(0, 0.0, 0.0, 0.0, 0.0)
-    rel = (frames.t_s - frames.t_s[0]).tolist()
-    ids = frames.can_id.tolist()
-    ext = frames.extended.tolist()
-    dlc = frames.dlc.tolist()
-    lines = frames.line.tolist()
-    data = frames.data
-    late_max = late_sum = 0.0
-    start = clock()
-    sent = 0
-    for i in range(n):
-        if stop is not None and stop.is_set():
-            break
-        msg = can.Message(
-            arbitration_id=ids[i],
-            is_extended_id=ext[i],
-            data=data[i, : dlc[i]].tobytes(),
-        )
-        if speed:
-            deadline = start + rel[i] / speed
-            wait = deadline - clock()
-            if wait > 0:
-                sleep(wait)
-        else:
-            deadline = clock()
-        try:
-            bus.send(msg)
-        except can.CanError as exc:
-            raise HilError(f"replay: sending the frame of line {lines[i]} failed: {exc}") from None
-        late = clock() - deadline
-        late_sum += late
-        late_max = max(late_max, late)
-        sent += 1
-    wall = clock() - start
-    return PlaybackStats(
-        frames=sent,
-        wall_s=wall,
-        log_span_s=float(rel[-1]),
-        max_late_s=late_max,
-        mean_late_s=late_sum / sent if sent else 0.0,
-    )
