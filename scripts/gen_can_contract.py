@@ -34,17 +34,36 @@ VECTORS: tuple[tuple[str, int, dict[str, float]], ...] = (
     ("DYNO_Sync", 0, {"run_state": 0, "step_counter": 0, "speed_desired_kmh": 0.0}),
     ("DYNO_Sync", 7, {"run_state": 1, "step_counter": 11789, "speed_desired_kmh": 0.0}),
     ("DYNO_Driver", 12, {"accel_pedal": 0.4321, "brake_cmd": 0.0, "vehicle_speed_kmh": 32.5}),
-    ("MCU1_Limits", 9, {"em1_max_drive_torque_nm": 117.0, "em1_max_regen_torque_nm": 117.0,
-                        "em1_efficiency": 0.9123}),  # fmt: skip
+    (
+        "MCU1_Limits",
+        9,
+        {
+            "em1_max_drive_torque_nm": 117.0,
+            "em1_max_regen_torque_nm": 117.0,
+            "em1_efficiency": 0.9123,
+        },
+    ),
     ("BMS_Status", 2, {"soc": 0.9, "pack_voltage_v": 118.44, "pack_current_a": -12.3}),
-    ("VCU_TorqueCmd", 5, {"em1_torque_cmd_nm": 58.85, "em2_torque_cmd_nm": 58.85,
-                          "torque_cmd_step": 105}),  # fmt: skip
-    ("VCU_BrakeCmd", 15, {"hyd_brake_front_nm": 1950.0, "hyd_brake_rear_nm": 1050.0,
-                          "brake_cmd_step": 1234}),  # fmt: skip
-    ("VCU_Status", 3, {"mode": 15, "alpha": 0.0, "drive_torque_demand_nm": 0.0,
-                       "vcu_compute_us": 0}),  # fmt: skip
-    ("VCU_Status", 4, {"mode": 1, "alpha": 0.5, "drive_torque_demand_nm": 117.7,
-                       "vcu_compute_us": 42}),  # fmt: skip
+    (
+        "VCU_TorqueCmd",
+        5,
+        {"em1_torque_cmd_nm": 58.85, "em2_torque_cmd_nm": 58.85, "torque_cmd_step": 105},
+    ),
+    (
+        "VCU_BrakeCmd",
+        15,
+        {"hyd_brake_front_nm": 1950.0, "hyd_brake_rear_nm": 1050.0, "brake_cmd_step": 1234},
+    ),
+    (
+        "VCU_Status",
+        3,
+        {"mode": 15, "alpha": 0.0, "drive_torque_demand_nm": 0.0, "vcu_compute_us": 0},
+    ),
+    (
+        "VCU_Status",
+        4,
+        {"mode": 1, "alpha": 0.5, "drive_torque_demand_nm": 117.7, "vcu_compute_us": 42},
+    ),
     ("VCU_Demand", 0, {"brake_torque_demand_nm": 3000.0, "status_step": 65535}),
 )
 
@@ -84,7 +103,7 @@ def _num(x: float | int | None) -> str:
         return ""
     if isinstance(x, float) and x.is_integer():
         x = int(x)
-    return f"{x:g}" if isinstance(x, float) else str(x)
+    return repr(x) if isinstance(x, float) else str(x)  # shortest exact form: 42949672.95
 
 
 def _cell(text: str | None) -> str:
@@ -176,7 +195,8 @@ def render(doc: str, db: cantools.database.Database) -> str:
         if not pat.search(doc):
             raise ValueError(f"marker pair for block {name!r} not found (expected {begin!r})")
         body = GENERATORS[name](db)
-        doc = pat.sub(lambda _m, b=body: f"{begin}\n\n{b}\n\n{end}", doc, count=1)
+        block = f"{begin}\n\n{body}\n\n{end}"
+        doc = pat.sub(lambda _m, b=block: b, doc, count=1)
     return doc
 
 
