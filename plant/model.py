@@ -113,6 +113,7 @@ class Plant:
         else:
             self.em1 = params.motor
             self.em2 = params.motor
+        self.n_max = self.em1.envelope.max_speed_rpm  # rpm, both motors: no torque from here
 
     # -- initial state -----------------------------------------------------------------------
     def initial_state(self, soc0: float) -> PlantState:
@@ -179,9 +180,10 @@ class Plant:
     ) -> tuple[PlantState, StepRecord]:
         """Apply the VCU's commands (``None``: invalid or missing, the safe state) for one step.
 
-        MCUs clip each torque command to the envelope at the present speed; without a valid
-        command they hold zero torque and the brake controller brakes hydraulically from the
-        driver's brake command.
+        MCUs clip each torque command to the envelope at the present speed, and deliver none
+        when the step's mean speed reaches the motors' maximum speed; without a valid command
+        they hold zero torque and the brake controller brakes hydraulically from the driver's
+        brake command.
         """
         p = self.p
         veh = p.vehicle
@@ -203,6 +205,11 @@ class Plant:
         friction = (hyd_f + hyd_r) / veh.wheel_radius_m
         grade = float(self.grade[s.k])
         dyn = dynamics_step(veh, s.speed_mps, tractive, friction, grade, p.dt_s)
+        if (t1 != 0.0 or t2 != 0.0) and veh.motor_speed_rpm(dyn.mean_speed_mps) >= self.n_max:
+            # The MCUs' speed limiter: no torque at or above the maximum speed, whatever the
+            # limits reported at the start of the step allowed.
+            t1 = t2 = tractive = 0.0
+            dyn = dynamics_step(veh, s.speed_mps, 0.0, friction, grade, p.dt_s)
         if friction > 0.0 and dyn.friction_brake_n < friction:
             scale = dyn.friction_brake_n / friction
             hyd_f *= scale

@@ -3,11 +3,17 @@
 The map is a speed x torque table of efficiencies (fraction), bilinearly interpolated and clamped
 at its edges. The hot lookups are compiled with numba because the torque split optimisers call
 them about a hundred times per VCU step.
+
+The torque envelope ends at the motor's maximum speed: no drive or regen torque at or above it,
+and a linear taper to zero over the last stretch below it (from the envelope's last data point,
+or from ``taper_rpm`` below the maximum speed, whichever is lower), so the limit has no step
+that would make a vehicle at its top speed chatter across it. Efficiencies are not looked up
+there with torque; between the map's last speed row and the maximum speed they are clamped.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numba
 import numpy as np
@@ -108,25 +114,61 @@ def _eta_many(sa, ta, tab, n, t, out):  # pragma: no cover - compiled
         out[k] = bilinear(sa, ta, tab, n[k], t[k])
 
 
+@numba.njit(cache=True)
+def speed_limited(axis: np.ndarray, values: np.ndarray, taper_from_rpm: float,
+                  max_speed_rpm: float, speed_rpm: float) -> float:  # fmt: skip
+    """``interp1`` of a torque limit at |speed|, tapered linearly from ``taper_from_rpm`` to zero
+    at ``max_speed_rpm`` and zero at and above it."""
+    n = abs(speed_rpm)
+    if n >= max_speed_rpm:
+        return 0.0
+    t = interp1(axis, values, n)
+    if n > taper_from_rpm:
+        t *= (max_speed_rpm - n) / (max_speed_rpm - taper_from_rpm)
+    return t
+
+
 @dataclass(frozen=True)
 class TorqueEnvelope:
-    """Speed-dependent torque limits of one motor (magnitudes, Nm) at speed (rpm)."""
+    """Speed-dependent torque limits of one motor (magnitudes, Nm) at speed (rpm).
+
+    Both limits are zero at and above ``max_speed_rpm`` (default: the last speed point) and
+    fall linearly to zero from ``taper_from_rpm``: the lower of the last speed point and
+    ``max_speed_rpm - taper_rpm`` (a speed limiter's ramp; data ending earlier taper from there).
+    """
 
     speed_rpm: np.ndarray
     max_drive_nm: np.ndarray
     max_regen_nm: np.ndarray
+    max_speed_rpm: float = float("nan")
+    taper_rpm: float = 0.0
+    taper_from_rpm: float = field(init=False)  # where the limits start falling to zero
 
     def __post_init__(self) -> None:
         for name in ("speed_rpm", "max_drive_nm", "max_regen_nm"):
             object.__setattr__(self, name, np.ascontiguousarray(getattr(self, name), float))
+        if not np.isfinite(self.max_speed_rpm):
+            object.__setattr__(self, "max_speed_rpm", float(self.speed_rpm[-1]))
+        if not 0.0 <= self.taper_rpm < self.max_speed_rpm:
+            raise ValueError(f"taper_rpm {self.taper_rpm:g}: expected 0 <= taper < max speed")
+        start = min(float(self.speed_rpm[-1]), self.max_speed_rpm - self.taper_rpm)
+        object.__setattr__(self, "taper_from_rpm", start)
 
     def drive_limit_nm(self, speed_rpm: float) -> float:
-        """Maximum drive (discharge) torque at this speed."""
-        return interp1(self.speed_rpm, self.max_drive_nm, abs(speed_rpm))
+        """Maximum drive (discharge) torque at this speed (0 at and above the maximum speed)."""
+        return speed_limited(self.speed_rpm, self.max_drive_nm, self.taper_from_rpm,
+                             self.max_speed_rpm, speed_rpm)  # fmt: skip
 
     def regen_limit_nm(self, speed_rpm: float) -> float:
-        """Maximum regenerative (charge) torque magnitude at this speed."""
-        return interp1(self.speed_rpm, self.max_regen_nm, abs(speed_rpm))
+        """Maximum regenerative (charge) torque magnitude at this speed (0 at and above the
+        maximum speed)."""
+        return speed_limited(self.speed_rpm, self.max_regen_nm, self.taper_from_rpm,
+                             self.max_speed_rpm, speed_rpm)  # fmt: skip
+
+    def drive_limits_nm(self, speed_rpm: np.ndarray) -> np.ndarray:
+        """``drive_limit_nm`` over an array of speeds (the same compiled scalar function)."""
+        n = np.asarray(speed_rpm, float)
+        return np.array([self.drive_limit_nm(x) for x in n.ravel()]).reshape(n.shape)
 
 
 @dataclass(frozen=True)
@@ -152,7 +194,7 @@ class MotorModel:
         e = self.envelope
         return MotorModel(
             EfficiencyMap(m.speed_rpm, m.torque_nm * 2.0, m.efficiency),
-            TorqueEnvelope(e.speed_rpm, e.max_drive_nm * 2.0, e.max_regen_nm * 2.0),
+            replace(e, max_drive_nm=e.max_drive_nm * 2.0, max_regen_nm=e.max_regen_nm * 2.0),
             self.drag_loss_w_per_krpm * 2.0,
         )
 
@@ -167,12 +209,15 @@ def etg029_like(
     peak_torque_nm: float,
     peak_power_kw: float,
     drag_loss_w_per_krpm: float = 0.0,
+    speed_taper_fraction: float = 0.02,
     envelope_points: int = 151,
 ) -> MotorModel:
     """Scale a measured map to a target envelope (speed by max speed, torque by peak torque).
 
     The drive envelope is ``min(peak torque, peak power / omega)``; the regen envelope is the base
-    map's regen curve scaled by the same two factors, and also kept within peak power.
+    map's regen curve scaled by the same two factors, and also kept within peak power. Both end
+    at ``max_speed_rpm``: zero there, falling linearly to zero over the last
+    ``speed_taper_fraction`` of it (2 %: 150 rpm below 7500 rpm), the speed limiter's ramp.
     """
     speed_scale = max_speed_rpm / float(np.max(base_map.speed_rpm))
     torque_scale = peak_torque_nm / float(np.max(base_max_drive_nm))
@@ -182,4 +227,5 @@ def etg029_like(
     drive = np.minimum(peak_torque_nm, peak_power_kw * 1e3 / omega)
     regen_base = np.interp(n / speed_scale, base_limits_speed_rpm, base_max_regen_nm) * torque_scale
     regen = np.minimum(regen_base, peak_power_kw * 1e3 / omega)
-    return MotorModel(emap, TorqueEnvelope(n, drive, regen), drag_loss_w_per_krpm)
+    env = TorqueEnvelope(n, drive, regen, max_speed_rpm, speed_taper_fraction * max_speed_rpm)
+    return MotorModel(emap, env, drag_loss_w_per_krpm)

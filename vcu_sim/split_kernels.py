@@ -220,6 +220,8 @@ def build_table(sa, ta, tab, n_axis, t_axis, t_max_of_n, alpha_max, step):  # pr
             if td <= 0.0:
                 continue
             td_eff = min(td, 2.0 * tmax)
+            if td_eff <= 0.0:  # no torque at this speed (at or above the maximum): alpha 0
+                continue
             lo = max(0.0, 1.0 - tmax / td_eff)
             hi = min(alpha_max, tmax / td_eff)
             if hi < lo:

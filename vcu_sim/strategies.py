@@ -198,7 +198,7 @@ class Table(SplitStrategy):
 
     def __init__(self, emap, params, envelope: TorqueEnvelope):
         super().__init__(emap, params)
-        n_max = float(envelope.speed_rpm[-1])
+        n_max = envelope.max_speed_rpm
         self.n_axis = np.arange(
             0.0, n_max + params.table_speed_step_rpm, params.table_speed_step_rpm
         )
@@ -206,7 +206,7 @@ class Table(SplitStrategy):
         self.t_axis = np.arange(
             0.0, t_top + params.table_torque_step_nm, params.table_torque_step_nm
         )
-        t_max = np.interp(self.n_axis, envelope.speed_rpm, envelope.max_drive_nm)
+        t_max = envelope.drive_limits_nm(self.n_axis)  # with the taper, 0 from max speed on
         self.alpha_table = k.build_table(*self._m, self.n_axis, self.t_axis, t_max, 0.5,
                                          params.optimal_step)  # fmt: skip
 

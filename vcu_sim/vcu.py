@@ -7,7 +7,7 @@ the mode machine's memory (the SOC_h hysteresis) and the strategy's seeded gener
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 from plant.brakes import BrakeParams
@@ -29,6 +29,7 @@ class VcuParams:
     powertrain: Literal["dual", "single"] = "dual"
     single_axle: Literal["rear", "front"] = "rear"
     standstill_kmh: float = 0.1
+    motor_max_speed_rpm: float = math.inf  # both motors: no drive or regen torque at or above
 
 
 class Vcu:
@@ -41,6 +42,23 @@ class Vcu:
         v = params.vehicle
         self._wheel_per_motor = v.final_drive_ratio / v.transmission_efficiency  # regen: T_w/T_m
         self._rad_s_per_rpm = math.pi / 30.0
+
+    # -- inputs -------------------------------------------------------------------------------
+    def speed_limited(self, inp: VcuInputs) -> VcuInputs:
+        """The inputs with zero drive and regen torque available on a motor at or above its
+        maximum speed, whatever its MCU reports: the VCU keeps the limit itself, so nothing it
+        demands, optimises over or commands needs torque there."""
+        n_max = self.p.motor_max_speed_rpm
+        over1 = abs(inp.em1_speed_rpm) >= n_max
+        over2 = abs(inp.em2_speed_rpm) >= n_max
+        if not (over1 or over2):
+            return inp
+        out = replace(inp)
+        if over1:
+            out.em1_max_drive_torque_nm = out.em1_max_regen_torque_nm = 0.0
+        if over2:
+            out.em2_max_drive_torque_nm = out.em2_max_regen_torque_nm = 0.0
+        return out
 
     # -- upper layer --------------------------------------------------------------------------
     def drive_demand_nm(self, inp: VcuInputs) -> float:
@@ -88,6 +106,7 @@ class Vcu:
         self.strategy.begin_step()
         if not inp.inputs_valid:
             return VcuOutputs.safe_state()
+        inp = self.speed_limited(inp)
         td = self.drive_demand_nm(inp)
         tb = self.brake_demand_nm(inp)
         mode = self.decide(inp, td, tb)

@@ -13,6 +13,7 @@ import pandas as pd
 from hil.sim.config import RunConfig
 from plant.cycle import Cycle
 from plant.model import Plant, PlantState, Sensed, StepRecord
+from plant.vehicle import KMH_PER_MPS
 from vcu_sim.interface import Mode, VcuOutputs
 from vcu_sim.strategies import SplitStrategy, make_strategy
 from vcu_sim.vcu import Vcu
@@ -42,7 +43,9 @@ def build_vcu(cfg: RunConfig, strategy: SplitStrategy | None = None) -> Vcu:
         strategy = make_strategy(
             cfg.strategy, cfg.plant.motor.efficiency_map, cfg.plant.motor.envelope
         )
-    return Vcu(cfg.vcu, strategy)
+    # The VCU keeps the motors' maximum speed itself, not only through the MCUs' reports.
+    params = replace(cfg.vcu, motor_max_speed_rpm=cfg.plant.motor.envelope.max_speed_rpm)
+    return Vcu(params, strategy)
 
 
 def build_plant(cfg: RunConfig, cycle: Cycle | None = None) -> Plant:
@@ -148,14 +151,29 @@ def energy_terms_kwh(trace: pd.DataFrame, dt_s: float) -> dict[str, float]:
     return {k: float(v) for k, v in s.items()}
 
 
+def _and_after(mask: np.ndarray, dt_s: float, recover_s: float) -> np.ndarray:
+    """The steps of ``mask`` and the ``recover_s`` after each of them."""
+    if not mask.any():
+        return mask
+    kernel = np.ones(int(round(recover_s / dt_s)) + 1)
+    return np.convolve(mask.astype(float), kernel)[: len(mask)] > 0
+
+
 def torque_limited(trace: pd.DataFrame, dt_s: float, recover_s: float = 3.0) -> np.ndarray:
     """Steps where the driver saturates (full pedal or brake) or recovers from it."""
     sat = (trace["accel_pedal"].to_numpy() >= 0.999) | (trace["brake_cmd"].to_numpy() >= 0.999)
-    n = int(round(recover_s / dt_s))
-    if not sat.any():
-        return sat
-    kernel = np.ones(n + 1)
-    return np.convolve(sat.astype(float), kernel)[: len(sat)] > 0
+    return _and_after(sat, dt_s, recover_s)
+
+
+def speed_limited(trace: pd.DataFrame, cfg: RunConfig, behind_kmh: float = 0.1) -> np.ndarray:
+    """Steps where the cycle asks for more speed than the motors allow: the desired speed is
+    where the motors' torque tapers to zero at their maximum speed (or above it) and the
+    vehicle is more than ``behind_kmh`` behind it."""
+    env = cfg.plant.motor.envelope
+    rpm_per_kmh = cfg.plant.vehicle.motor_speed_rpm(1.0 / KMH_PER_MPS)
+    desired = trace["speed_desired_kmh"].to_numpy()
+    behind = desired - trace["speed_kmh"].to_numpy() > behind_kmh
+    return behind & (desired * rpm_per_kmh >= env.taper_from_rpm)
 
 
 def count_switches(trace: pd.DataFrame) -> int:
@@ -176,7 +194,9 @@ def summarize(
     dist_km = float(trace["distance_m"].iloc[-1]) / 1000.0
     err = trace["speed_kmh"].to_numpy() - trace["speed_desired_kmh"].to_numpy()
     lim = torque_limited(trace, dt)
-    free = err[~lim] if (~lim).any() else err
+    fast = speed_limited(trace, cfg)
+    limited = lim | _and_after(fast, dt, 3.0)
+    free = err[~limited] if (~limited).any() else err
     sinks = (
         e["motor_loss"]
         + e["drivetrain_loss"]
@@ -212,6 +232,7 @@ def summarize(
         "tracking_error_rms_kmh": float(np.sqrt(np.mean(err**2))),
         "tracking_error_max_unlimited_kmh": float(np.max(np.abs(free))),
         "torque_limited_s": float(lim.sum() * dt),
+        "speed_limited_s": float(fast.sum() * dt),
         "single_dual_switches": count_switches(trace),
         "vcu_compute_median_us": float(np.median(comp)),
         "vcu_compute_p99_us": float(np.percentile(comp, 99)),
