@@ -121,7 +121,7 @@ SUMMARY_LABELS = {
     "regen_energy_kwh": ("regenerated (electric)", "kWh"),
     "friction_brake_kwh": ("friction braking", "kWh"),
     "soc_end": ("SOC at the end", ""),
-    "tracking_error_max_unlimited_kmh": ("tracking error max (not torque-limited)", "km/h"),
+    "tracking_error_max_unlimited_kmh": ("tracking error max (vehicle not limited)", "km/h"),
     "tracking_error_rms_kmh": ("tracking error RMS", "km/h"),
     "single_dual_switches": ("single/dual switches", ""),
     "vcu_compute_median_us": ("VCU step median", "us"),
