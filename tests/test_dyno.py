@@ -1,7 +1,9 @@
-"""hil.validate.dyno: loading measured dynamometer data and validating a simulated trace against it."""
+"""hil.validate.dyno and .compare: loading measured dynamometer data and validating a simulated
+trace against it."""
 
 from __future__ import annotations
 
+import json
 import logging
 from pathlib import Path
 
@@ -10,7 +12,8 @@ import pandas as pd
 import pytest
 
 from hil.errors import HilError
-from hil.validate import dyno
+from hil.sim.config import load_config
+from hil.validate import compare, dyno
 
 HEADER = "Time[s],Velocity[km/h],SOC[%],Current[A],Voltage[V]"
 
@@ -89,15 +92,15 @@ def test_map_and_units_convert(tmp_path: Path):
 
 
 def test_map_option_and_file(tmp_path: Path):
-    assert dyno.parse_mapping("time=Time[s], speed=Velocity,soc=SOC") == {
+    assert dyno.parse_mapping("time=Time[s], speed=Velocity,soc=SOC", "--map") == {
         "time": "Time[s]",
         "speed": "Velocity",
         "soc": "SOC",
     }
     with pytest.raises(HilError, match="--map: unknown field 'rpm'"):
-        dyno.parse_mapping("rpm=n")
+        dyno.parse_mapping("rpm=n", "--map")
     with pytest.raises(HilError, match="FIELD=VALUE"):
-        dyno.parse_mapping("speed")
+        dyno.parse_mapping("speed", "--units")
     toml = write(
         tmp_path / "m.toml",
         '[columns]\ntime = "Zeit"\nspeed = "V_Fzg"\n[units]\nspeed = "m/s"\nsoc = "percent"\n',
@@ -219,8 +222,33 @@ def test_xlsx(tmp_path: Path):
     assert d.comments == ["SYNTHETIC workbook"]
 
 
+def test_current_sign_convention(tmp_path: Path):
+    """``current=discharge-negative`` turns the sign and keeps the header's unit."""
+    path = write(tmp_path / "d.csv", "Time[s],Velocity,Current[mA]\n0,0,-1500\n1,1,2500\n")
+    plain = dyno.load_dyno(path)
+    np.testing.assert_allclose(plain.current_a, [-1.5, 2.5])
+    assert plain.current_convention == "discharge-positive"
+    units = dyno.parse_mapping("current=discharge-negative", "--units")
+    neg = dyno.load_dyno(path, units=units)
+    np.testing.assert_allclose(neg.current_a, [1.5, -2.5])
+    assert neg.current_convention == "discharge-negative" and neg.units["current"] == "mA"
+    # with a unit, and from a map file; the default spelled out is the same as none
+    both = dyno.load_dyno(path, units={"current": "A Discharge_Negative"})
+    np.testing.assert_allclose(both.current_a, [1500, -2500])
+    toml = write(tmp_path / "m.toml", '[units]\ncurrent = "discharge-negative"\n')
+    from_file = dyno.load_dyno(path, *dyno.load_map_file(toml))
+    np.testing.assert_allclose(from_file.current_a, [1.5, -2.5])
+    pos = dyno.load_dyno(path, units={"current": "discharge-positive"})
+    np.testing.assert_allclose(pos.current_a, [-1.5, 2.5])
+    with pytest.raises(HilError, match=r"unit 'discharge-negativ'.*or discharge-negative"):
+        dyno.load_dyno(path, units={"current": "discharge-negativ"})
+
+
 # ---------------------------------------------------------------------------------------------
 # validation
+
+#: The paper's vehicle (hil/data/vehicles/paper_dual_ev.toml): 375 Ah, 36 LFP cells.
+CFG = load_config()
 
 
 def make_dyno(trace: pd.DataFrame, *, lag_s=0.0, bias=0.0, step_s=1.0, soc_q=None, ui=False):
@@ -237,7 +265,7 @@ def make_dyno(trace: pd.DataFrame, *, lag_s=0.0, bias=0.0, step_s=1.0, soc_q=Non
 
 def test_validate_identical_data_is_perfect():
     tr = sim_trace()
-    r = dyno.validate(tr, make_dyno(tr, step_s=0.1))
+    r = compare.validate(tr, make_dyno(tr, step_s=0.1), CFG)
     assert r.n_samples == len(tr) == 2001
     assert r.overlap_s == pytest.approx(200.0)
     assert r.offset_s == pytest.approx(0.0, abs=0.01)
@@ -250,30 +278,35 @@ def test_validate_identical_data_is_perfect():
 def test_validate_bias_lag_soc_and_energy():
     tr = sim_trace()
     d = make_dyno(tr, lag_s=0.3, bias=0.5, soc_q=0.004)
-    r = dyno.validate(tr, d)
+    r = compare.validate(tr, d, CFG)
     # lag 0.3 s on ramps of 50 km/h / 40 s = 1.25 km/h/s -> +-0.375 km/h on top of the bias
     assert r.offset_s == pytest.approx(0.3, abs=0.05)
     assert not r.offset_applied
     assert 0.5 <= r.speed_rmse_dyno_vs_sim_kmh <= 0.56
     assert r.speed_max_dyno_vs_sim_kmh == pytest.approx(0.5 + 0.375, abs=0.02)
     assert r.speed_rmse_sim_vs_desired_kmh == 0.0
-    applied = dyno.validate(tr, d, apply_offset=True)
+    applied = compare.validate(tr, d, CFG, apply_offset=True)
     assert applied.offset_applied
     assert applied.speed_rmse_dyno_vs_sim_kmh == pytest.approx(0.5, abs=0.01)
     # SOC: sim 0.90 -> 0.89; dyno quantised to 0.4 %: 0.900 -> 0.888
     assert r.soc_end_sim == pytest.approx(0.89)
     assert r.soc_end_dyno == pytest.approx(0.888)
     assert r.soc_end_error == pytest.approx(0.002)
-    scale = 375 * 115.2 / 1000
+    scale = 375 * 115.2 / 1000  # the TOML's pack: 375 Ah, 36 x 3.2 V
+    assert r.energy_method == "ΔSOC x 375 Ah x 115.2 V"
     assert r.energy_sim_kwh == pytest.approx(0.01 * scale)
     assert r.energy_dyno_kwh == pytest.approx(0.012 * scale)
     assert r.energy_error_pct == pytest.approx(100 * (0.010 - 0.012) / 0.012)
-    assert r.energy_method.startswith("ΔSOC")
+    # the pack comes from the run's config, not from defaults
+    small = compare.validate(tr, d, CFG.with_overrides({"battery.capacity_ah": 200.0}))
+    assert small.energy_method == "ΔSOC x 200 Ah x 115.2 V"
+    assert small.energy_dyno_kwh == pytest.approx(0.012 * 200 * 115.2 / 1000)
+    assert r.warnings == [] and not r.energy_sign_unexpected
 
 
 def test_validate_energy_from_current_and_voltage():
     tr = sim_trace()
-    r = dyno.validate(tr, make_dyno(tr, ui=True))
+    r = compare.validate(tr, make_dyno(tr, ui=True), CFG)
     assert r.energy_method == "∫U·I dt"
     # 1000 W vs 1100 W over 200 s
     assert r.energy_sim_kwh == pytest.approx(1000 * 200 / 3.6e6)
@@ -281,13 +314,33 @@ def test_validate_energy_from_current_and_voltage():
     assert r.energy_error_pct == pytest.approx(-100 / 11)
 
 
+def test_energy_of_the_other_sign_warns(caplog):
+    tr = sim_trace()
+    d = make_dyno(tr, ui=True)
+    d.current_a = -d.current_a  # the simulation discharges, the data says it charged
+    with caplog.at_level(logging.WARNING, logger="hil.validate.compare"):
+        r = compare.validate(tr, d, CFG)
+    assert r.energy_dyno_kwh == pytest.approx(-1100 * 200 / 3.6e6)
+    assert r.energy_sign_unexpected
+    (w,) = r.warnings
+    assert w.startswith("the measured net battery energy over the cycle is -0.061 kWh, the ")
+    assert "read it with the unit current=discharge-negative" in w
+    assert f"**Warning:** {w}" in r.to_markdown()
+    assert [rec.getMessage() for rec in caplog.records] == [f"validate: {w}"]
+    # both positive but a simulation that charged: opposite signs
+    tr_charging = tr.assign(battery_current_a=-10.0)
+    r2 = compare.validate(tr_charging, make_dyno(tr, ui=True), CFG)
+    assert r2.energy_sim_kwh < 0 < r2.energy_dyno_kwh and r2.energy_sign_unexpected
+    assert "has the other sign than the simulated -0.056 kWh" in r2.warnings[0]
+
+
 def test_validate_runs_on_the_overlap(caplog):
     tr = sim_trace()
     d = make_dyno(tr)
     keep = d.time_s <= 120.0
     short = dyno.DynoData(time_s=d.time_s[keep], speed_kmh=d.speed_kmh[keep], soc=d.soc[keep])
-    with caplog.at_level(logging.WARNING, logger="hil.validate.dyno"):
-        r = dyno.validate(tr, short, estimate_time_offset=False)
+    with caplog.at_level(logging.WARNING, logger="hil.validate.compare"):
+        r = compare.validate(tr, short, CFG, estimate_time_offset=False)
     assert r.offset_s is None
     assert r.overlap_start_s == 0.0 and r.overlap_end_s == pytest.approx(120.0)
     assert r.n_samples == 1201
@@ -297,7 +350,7 @@ def test_validate_runs_on_the_overlap(caplog):
     assert r.soc_end_sim == pytest.approx(0.9 - 0.01 * 120 / 200)
     late = dyno.DynoData(time_s=d.time_s + 500, speed_kmh=d.speed_kmh)
     with pytest.raises(HilError, match="no time overlap"):
-        dyno.validate(tr, late, estimate_time_offset=False)
+        compare.validate(tr, late, CFG, estimate_time_offset=False)
 
 
 def test_inside_tolerance_band_and_window():
@@ -310,7 +363,7 @@ def test_inside_tolerance_band_and_window():
     actual[i[1.0]] = 1.9  # within 2 km/h of 0: inside
     actual[i[2.0]] = 2.1  # outside
     actual[i[9.0]] = 7.9  # 10 - 2.1: outside
-    inside = dyno.inside_tolerance(t, actual, desired, 2.0, 1.0)
+    inside = compare.inside_tolerance(t, actual, desired, 2.0, 1.0)
     assert inside[i[4.0]] and inside[i[1.0]]
     assert not inside[i[3.8]] and not inside[i[2.0]] and not inside[i[9.0]]
     assert int((~inside).sum()) == 3
@@ -318,7 +371,7 @@ def test_inside_tolerance_band_and_window():
 
 def test_report_markdown_and_dict():
     tr = sim_trace()
-    r = dyno.validate(tr, make_dyno(tr, bias=0.5, soc_q=0.004))
+    r = compare.validate(tr, make_dyno(tr, bias=0.5, soc_q=0.004), CFG)
     d = r.to_dict()
     assert d["overlap_s"] == pytest.approx(200.0)
     assert d["speed_rmse_dyno_vs_sim_kmh"] == pytest.approx(0.5, abs=1e-6)
@@ -418,3 +471,90 @@ def test_validate_command_bad_map_is_one_line(tmp_path: Path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0
     assert "no column 'Speed' for speed" in err and "Velocity[km/h]" in err
+
+
+#: The column names of the issue's data set (20 Hz, discharge counted as negative current).
+PHASE_MAP = "time=PhaseTime,speed=DAActualSpeed,current=REESSCurrent,voltage=REESSVoltage"
+
+
+def sample_at_20hz(tmp_path: Path) -> tuple[Path, Path]:
+    """The synthetic sample resampled to 20 Hz twice: discharge-positive with the sample's
+    headers, and discharge-negative (current negated) with PhaseTime-style names and no SOC."""
+    src = dyno.load_dyno(SAMPLE)
+    t = np.arange(0.0, src.time_s[-1] + 1e-9, 0.05)
+    v, i, u = (np.interp(t, src.time_s, x) for x in (src.speed_kmh, src.current_a, src.voltage_v))
+    pos = pd.DataFrame({"Time[s]": t, "Velocity[km/h]": v, "Current[A]": i, "Voltage[V]": u})
+    neg = pd.DataFrame({"PhaseTime": t, "DAActualSpeed": v, "REESSCurrent": -i, "REESSVoltage": u})
+    pos.to_csv(tmp_path / "pos.csv", index=False)
+    neg.to_csv(tmp_path / "neg.csv", index=False)
+    return tmp_path / "pos.csv", tmp_path / "neg.csv"
+
+
+def test_discharge_negative_data_matches_the_positive(tmp_path: Path, caplog):
+    pos_path, neg_path = sample_at_20hz(tmp_path)
+    sample = dyno.load_dyno(SAMPLE)
+    sim = pd.DataFrame(  # the sample itself as the "simulation", on a 0.1 s grid
+        {"time_s": np.arange(0.0, sample.time_s[-1] + 1e-9, 0.1)}
+    )
+    for col, x in (
+        ("speed_kmh", sample.speed_kmh),
+        ("soc", sample.soc),
+        ("battery_current_a", sample.current_a),
+        ("battery_voltage_v", sample.voltage_v),
+    ):
+        sim[col] = np.interp(sim.time_s, sample.time_s, x)
+    sim["speed_desired_kmh"] = sim.speed_kmh
+    columns = dyno.parse_mapping(PHASE_MAP, "--map")
+    units = dyno.parse_mapping("current=discharge-negative", "--units")
+
+    pos = compare.validate(sim, dyno.load_dyno(pos_path), CFG)
+    neg = compare.validate(sim, dyno.load_dyno(neg_path, columns, units), CFG)
+    assert pos.energy_dyno_kwh == pytest.approx(2.387, abs=5e-4)  # as the 1 Hz sample's
+    assert neg.energy_dyno_kwh == pytest.approx(pos.energy_dyno_kwh, rel=1e-9)
+    assert neg.energy_error_pct == pytest.approx(pos.energy_error_pct, rel=1e-9)
+    assert pos.warnings == neg.warnings == []
+    assert "measured current read as discharge-negative (sign turned)" in neg.notes
+
+    with caplog.at_level(logging.WARNING, logger="hil.validate.compare"):
+        raw = compare.validate(sim, dyno.load_dyno(neg_path, columns), CFG)
+    assert raw.energy_dyno_kwh == pytest.approx(-pos.energy_dyno_kwh, rel=1e-9)
+    assert raw.energy_sign_unexpected and raw.to_dict()["energy_sign_unexpected"] is True
+    (w,) = raw.to_dict()["warnings"]
+    assert "measured net battery energy over the cycle is -2.387 kWh" in w
+    assert "current=discharge-negative" in w
+    assert f"**Warning:** {w}" in raw.to_markdown()
+    assert any(w in rec.getMessage() for rec in caplog.records)
+
+
+def test_validate_command_current_sign(tmp_path: Path, caplog):
+    """The issue's case on the synthetic sample: without the option a warning (log, report,
+    JSON); with it (--units or the map file) the energy turns positive."""
+    pytest.importorskip("hil.sim.offline")
+    from hil.cli import main
+
+    _, neg_path = sample_at_20hz(tmp_path)
+    base = ["validate", "--dyno", str(neg_path), "--map", PHASE_MAP, "--cycle", "nedc"]
+    base += ["--strategy", "even", "--no-regen", "--soc0", "0.9"]
+    with caplog.at_level(logging.WARNING, logger="hil.validate.compare"):
+        assert main([*base, "--out", str(tmp_path / "raw")]) == 0
+    raw = json.loads((tmp_path / "raw" / "validation.json").read_text())
+    report = (tmp_path / "raw" / "REPORT-validation.md").read_text(encoding="utf-8")
+    assert raw["energy_dyno_kwh"] < 0 and raw["energy_sign_unexpected"] is True
+    (w,) = raw["warnings"]
+    assert "measured net battery energy over the cycle is -2.38" in w
+    assert f"**Warning:** {w}" in report
+    assert any(w in rec.getMessage() for rec in caplog.records)
+
+    toml = write(tmp_path / "m.toml", '[units]\ncurrent = "discharge-negative"\n')
+    runs = {
+        "units": ["--units", "current=discharge-negative"],
+        "map-file": ["--map-file", str(toml)],
+    }
+    for name, extra in runs.items():
+        assert main([*base, *extra, "--out", str(tmp_path / name)]) == 0
+        res = json.loads((tmp_path / name / "validation.json").read_text())
+        assert res["energy_dyno_kwh"] == pytest.approx(-raw["energy_dyno_kwh"], rel=1e-9)
+        assert abs(res["energy_error_pct"]) < 3.0
+        assert res["warnings"] == [] and res["energy_sign_unexpected"] is False
+        report = (tmp_path / name / "REPORT-validation.md").read_text(encoding="utf-8")
+        assert "Warning" not in report

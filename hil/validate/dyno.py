@@ -1,11 +1,12 @@
-"""Measured dynamometer data: load it (CSV, XLSX or a CAN log) and validate a simulation against it.
+"""Measured dynamometer data: read it (CSV, XLSX or a CAN log) onto the internal units.
 
 The paper (section 4.2) validates its model on a chassis dynamometer over NEDC (even split, no
 regeneration, SOC 90 % at the start): vehicle velocity and battery SOC recorded from the VCU over
 CAN. :func:`load_dyno` reads such a recording into :class:`DynoData` (time, speed, SOC, optional
-pack current and voltage, in s, km/h, fraction, A, V); :func:`validate` aligns it with a simulated
-trace and returns a :class:`ValidationReport` (speed errors, drive-trace tolerance, end SOC,
-energy).
+pack current and voltage, in s, km/h, fraction, A > 0 discharging, V), with the file's columns
+and units recognised from its headers or given as a column map and units
+(:func:`parse_mapping`, :func:`load_map_file`). ``hil.validate.compare`` compares it with a
+simulation.
 """
 
 from __future__ import annotations
@@ -19,7 +20,6 @@ import tomllib
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -43,11 +43,16 @@ UNITS: dict[str, dict[str, float]] = {
     "current": {"a": 1.0, "ma": 1e-3},
     "voltage": {"v": 1.0, "mv": 1e-3, "kv": 1e3},
 }
+#: Sign conventions of the measured current (given with its unit: ``current=discharge-negative``
+#: or ``current=mA discharge-negative``); the internal one is discharge-positive.
+DISCHARGE_POSITIVE = "discharge-positive"
+DISCHARGE_NEGATIVE = "discharge-negative"
+CURRENT_CONVENTIONS = (DISCHARGE_POSITIVE, DISCHARGE_NEGATIVE)
 _UNIT_HELP = {
     "time": "s, ms or min",
     "speed": "km/h, m/s or mph",
     "soc": "fraction or percent",
-    "current": "A or mA",
+    "current": f"A or mA, and/or {DISCHARGE_POSITIVE} or {DISCHARGE_NEGATIVE}",
     "voltage": "V, mV or kV",
 }
 _INTERNAL_UNIT = {"time": "s", "speed": "km/h", "soc": "fraction", "current": "A", "voltage": "V"}
@@ -76,8 +81,8 @@ CAN_SIGNALS = {
 @dataclasses.dataclass
 class DynoData:
     """A measured run on the internal units: time s (as in the file; CAN logs from their first
-    frame or the DYNO_Sync step), speed km/h, SOC fraction, pack current A (> 0 discharging),
-    voltage V."""
+    frame or the DYNO_Sync step), speed km/h, SOC fraction, pack current A (> 0 discharging,
+    whatever the file's convention, which ``current_convention`` records), voltage V."""
 
     time_s: np.ndarray
     speed_kmh: np.ndarray
@@ -89,6 +94,7 @@ class DynoData:
     units: dict[str, str] = dataclasses.field(default_factory=dict)  # field -> unit read as
     comments: list[str] = dataclasses.field(default_factory=list)  # header comment lines
     notes: list[str] = dataclasses.field(default_factory=list)  # what loading warned about
+    current_convention: str = DISCHARGE_POSITIVE  # the file's sign of the current
 
     @property
     def duration_s(self) -> float:
@@ -110,11 +116,12 @@ class DynoData:
 
 
 # ---------------------------------------------------------------------------------------------
-# options: --map, --units, --map-file
+# column maps and units (the command's --map, --units, --map-file)
 
 
-def parse_mapping(text: str, option: str = "--map") -> dict[str, str]:
-    """``"time=Time[s],speed=Velocity"`` -> ``{"time": "Time[s]", "speed": "Velocity"}``."""
+def parse_mapping(text: str, source: str) -> dict[str, str]:
+    """``"time=Time[s],speed=Velocity"`` -> ``{"time": "Time[s]", "speed": "Velocity"}``;
+    ``source`` (e.g. the option it came from) starts the error messages."""
     out: dict[str, str] = {}
     for part in text.split(","):
         part = part.strip()
@@ -123,9 +130,9 @@ def parse_mapping(text: str, option: str = "--map") -> dict[str, str]:
         key, sep, value = part.partition("=")
         key = key.strip().lower()
         if not sep or not value.strip():
-            raise HilError(f"{option}: {part!r} should be FIELD=VALUE, e.g. speed=Velocity")
+            raise HilError(f"{source}: {part!r} should be FIELD=VALUE, e.g. speed=Velocity")
         if key not in FIELDS:
-            raise HilError(f"{option}: unknown field {key!r}; expected one of {', '.join(FIELDS)}")
+            raise HilError(f"{source}: unknown field {key!r}; expected one of {', '.join(FIELDS)}")
         out[key] = value.strip()
     return out
 
@@ -176,6 +183,22 @@ def _header_unit(name: str) -> str | None:
 
 def _unit_key(unit: str) -> str:
     return re.sub(r"\s+", "", unit).lower()
+
+
+def _current_spec(spec: str | None) -> tuple[str | None, str | None]:
+    """``"mA discharge-negative"`` -> ``("mA", "discharge-negative")``; either part may be
+    missing (None): the unit then comes from the header, the convention is discharge-positive."""
+    if spec is None:
+        return None, None
+    unit: list[str] = []
+    convention = None
+    for word in spec.split():
+        key = word.lower().replace("_", "-")
+        if key in CURRENT_CONVENTIONS:
+            convention = key
+        else:
+            unit.append(word)
+    return (" ".join(unit) or None), convention
 
 
 def _read_text_table(p: Path) -> tuple[pd.DataFrame, list[str]]:
@@ -308,7 +331,9 @@ def load_dyno(
     ``column_map`` maps fields (time, speed, soc, current, voltage) to file columns (default:
     recognised header names such as ``Time[s]``, ``Velocity``, ``SOC``); ``units`` overrides the
     units in the headers (time s|ms|min, speed km/h|m/s|mph, soc fraction|percent, else the
-    defaults s, km/h, and percent when SOC exceeds 1.5). Problems with the data (time going
+    defaults s, km/h, and percent when SOC exceeds 1.5); the current's may also give its sign
+    convention (``"discharge-negative"``, alone or after a unit; default discharge-positive),
+    and ``current_a`` is then negated to discharge-positive. Problems with the data (time going
     back, duplicated times, gaps, NaNs) are warnings, each with its count, kept in ``notes``."""
     p = Path(path)
     column_map = {k.lower(): v for k, v in (column_map or {}).items()}
@@ -361,6 +386,12 @@ def load_dyno(
 
     data: dict[str, np.ndarray] = {}
     read_units: dict[str, str] = {}
+    current_unit, convention = _current_spec(units.get("current"))
+    if current_unit is None:
+        units.pop("current", None)
+    else:
+        units["current"] = current_unit
+    convention = convention or DISCHARGE_POSITIVE
     for field, col in chosen.items():
         values, was_datetime = _to_numeric(df[col], field)
         bad = int(np.isnan(values).sum() - df[col].isna().sum())
@@ -401,6 +432,8 @@ def load_dyno(
                     f"{unit!r}, i.e. above 150 %; expected fraction 0..1 or percent 0..100 "
                     "(--units soc=percent)"
                 )
+        if field == "current" and convention == DISCHARGE_NEGATIVE:
+            factor = -factor  # to the internal discharge-positive
         data[field] = values * factor
         read_units[field] = unit
 
@@ -457,6 +490,7 @@ def load_dyno(
         units=read_units,
         comments=comments,
         notes=notes,
+        current_convention=convention,
     )
     log.info(
         "dyno file %s: %d samples over %.1f s, %s",
@@ -465,337 +499,6 @@ def load_dyno(
         dyno.duration_s,
         ", ".join(f"{f}={c!r} [{read_units[f]}]" for f, c in chosen.items() if f in read_units),
     )
+    if "current" in read_units:
+        log.info("dyno file %s: current read as %s", p, convention)
     return dyno
-
-
-# ---------------------------------------------------------------------------------------------
-# validation
-
-
-@dataclasses.dataclass
-class ValidationReport:
-    """Simulation vs dynamometer over the time overlap (speeds km/h, SOC fraction, energy kWh)."""
-
-    source: str
-    n_samples: int
-    overlap_start_s: float
-    overlap_end_s: float
-    sim_duration_s: float
-    dyno_duration_s: float
-    offset_s: float | None  # estimated dyno lag behind the sim (> 0: dyno later)
-    offset_applied: bool
-    speed_rmse_dyno_vs_sim_kmh: float
-    speed_max_dyno_vs_sim_kmh: float
-    speed_rmse_sim_vs_desired_kmh: float
-    speed_max_sim_vs_desired_kmh: float
-    speed_rmse_dyno_vs_desired_kmh: float
-    speed_max_dyno_vs_desired_kmh: float
-    inside_tolerance_sim: float  # share of samples inside the drive-trace tolerance
-    inside_tolerance_dyno: float
-    band_kmh: float
-    window_s: float
-    soc_start_sim: float
-    soc_end_sim: float
-    soc_start_dyno: float | None
-    soc_end_dyno: float | None
-    soc_end_error: float | None  # sim - dyno, fraction
-    energy_sim_kwh: float | None
-    energy_dyno_kwh: float | None
-    energy_error_pct: float | None  # (sim - dyno) / dyno
-    energy_method: str
-    notes: list[str] = dataclasses.field(default_factory=list)
-
-    @property
-    def overlap_s(self) -> float:
-        """Duration the validation covers."""
-        return self.overlap_end_s - self.overlap_start_s
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain values (JSON-ready)."""
-        d = dataclasses.asdict(self)
-        d["overlap_s"] = self.overlap_s
-        return d
-
-    def to_markdown(self, title: str = "Validation against dynamometer data") -> str:
-        """A Markdown report: overlap, speed, tolerance, SOC and energy tables, notes."""
-
-        def f(x: float | None, fmt: str = "{:.3f}") -> str:
-            return "-" if x is None or not np.isfinite(x) else fmt.format(x)
-
-        def pct(x: float | None) -> str:
-            return "-" if x is None or not np.isfinite(x) else f"{100 * x:.2f} %"
-
-        def pp(x: float | None) -> str:
-            return "-" if x is None or not np.isfinite(x) else f"{100 * x:+.2f} pp"
-
-        off = "not estimated" if self.offset_s is None else f"{self.offset_s:+.2f} s"
-        if self.offset_s is not None:
-            off += " (applied)" if self.offset_applied else " (reported, not applied)"
-        lines = [
-            f"# {title}",
-            "",
-            f"Measured data: `{self.source}`",
-            "",
-            f"- overlap: {self.overlap_start_s:.1f} s to {self.overlap_end_s:.1f} s "
-            f"({self.overlap_s:.1f} s, {self.n_samples} samples on the simulation grid); "
-            f"simulation {self.sim_duration_s:.1f} s, dyno {self.dyno_duration_s:.1f} s",
-            f"- time offset of the dyno data (cross-correlation of speed, within +-5 s): {off}",
-            "",
-            "## Speed",
-            "",
-            "| comparison | RMSE [km/h] | max abs error [km/h] |",
-            "|---|---:|---:|",
-            f"| dyno vs simulation | {f(self.speed_rmse_dyno_vs_sim_kmh)} "
-            f"| {f(self.speed_max_dyno_vs_sim_kmh)} |",
-            f"| simulation vs desired | {f(self.speed_rmse_sim_vs_desired_kmh)} "
-            f"| {f(self.speed_max_sim_vs_desired_kmh)} |",
-            f"| dyno vs desired | {f(self.speed_rmse_dyno_vs_desired_kmh)} "
-            f"| {f(self.speed_max_dyno_vs_desired_kmh)} |",
-            "",
-            f"Inside the drive-trace tolerance (+-{self.band_kmh:g} km/h, +-{self.window_s:g} s): "
-            f"simulation {pct(self.inside_tolerance_sim)}, dyno {pct(self.inside_tolerance_dyno)}.",
-            "",
-            "## SOC and energy",
-            "",
-            "| quantity | simulation | dyno | error (sim - dyno) |",
-            "|---|---:|---:|---:|",
-            f"| SOC at start | {pct(self.soc_start_sim)} | {pct(self.soc_start_dyno)} | "
-            f"{pp(None if self.soc_start_dyno is None else self.soc_start_sim - self.soc_start_dyno)} |",
-            f"| SOC at end | {pct(self.soc_end_sim)} | {pct(self.soc_end_dyno)} "
-            f"| {pp(self.soc_end_error)} |",
-            f"| energy [kWh] ({self.energy_method}) | {f(self.energy_sim_kwh)} "
-            f"| {f(self.energy_dyno_kwh)} | {f(self.energy_error_pct, '{:+.2f} %')} |",
-        ]
-        if self.notes:
-            lines += ["", "## Notes", ""] + [f"- {n}" for n in self.notes]
-        return "\n".join(lines) + "\n"
-
-
-def _interp_finite(t: np.ndarray, x: np.ndarray, grid: np.ndarray) -> np.ndarray:
-    ok = np.isfinite(x)
-    if ok.sum() < 2:
-        return np.full(len(grid), np.nan)
-    return np.interp(grid, t[ok], x[ok])
-
-
-def _rmse_max(err: np.ndarray) -> tuple[float, float]:
-    e = err[np.isfinite(err)]
-    if not len(e):
-        return float("nan"), float("nan")
-    return float(np.sqrt(np.mean(e**2))), float(np.max(np.abs(e)))
-
-
-def inside_tolerance(
-    time_s: np.ndarray,
-    actual_kmh: np.ndarray,
-    desired_kmh: np.ndarray,
-    band_kmh: float = 2.0,
-    window_s: float = 1.0,
-) -> np.ndarray:
-    """Per sample: is the actual speed within ``band_kmh`` of the desired speed at some instant
-    within ``+-window_s``? The desired trace is piecewise linear between its samples, so over a
-    window it takes every value between its minimum and maximum there."""
-    t = np.asarray(time_s, dtype=np.float64)
-    d = np.asarray(desired_kmh, dtype=np.float64)
-    a = np.asarray(actual_kmh, dtype=np.float64)
-    lo_idx = np.searchsorted(t, t - window_s - 1e-9, side="left")
-    hi_idx = np.searchsorted(t, t + window_s + 1e-9, side="right")
-    # sparse tables of min/max over index ranges (O(n log n))
-    n = len(t)
-    mins, maxs = [d.copy()], [d.copy()]
-    k = 1
-    while 2 * k <= n:
-        prev_min, prev_max = mins[-1], maxs[-1]
-        mins.append(np.minimum(prev_min[:-k], prev_min[k:]))
-        maxs.append(np.maximum(prev_max[:-k], prev_max[k:]))
-        k *= 2
-    length = hi_idx - lo_idx
-    level = np.floor(np.log2(np.maximum(length, 1))).astype(int)
-    wmin = np.empty(n)
-    wmax = np.empty(n)
-    for lev in np.unique(level):
-        sel = level == lev
-        span = 1 << lev
-        left, right = lo_idx[sel], hi_idx[sel] - span
-        wmin[sel] = np.minimum(mins[lev][left], mins[lev][right])
-        wmax[sel] = np.maximum(maxs[lev][left], maxs[lev][right])
-    return (a >= wmin - band_kmh) & (a <= wmax + band_kmh)
-
-
-def estimate_offset(
-    sim_t: np.ndarray,
-    sim_v: np.ndarray,
-    dyno_t: np.ndarray,
-    dyno_v: np.ndarray,
-    max_offset_s: float = 5.0,
-    step_s: float = 0.05,
-) -> float:
-    """The constant lag (s) of the dyno speed behind the simulated one, by least squares over
-    lags in ``+-max_offset_s`` (the peak of their cross-correlation), refined by a parabola."""
-    lags = np.arange(-max_offset_s, max_offset_s + step_s / 2, step_s)
-    cost = np.full(len(lags), np.inf)
-    ok = np.isfinite(dyno_v)
-    dt_, dv_ = dyno_t[ok], dyno_v[ok]
-    for i, lag in enumerate(lags):
-        # dyno at t + lag should match the sim at t
-        shifted = sim_t + lag
-        inside = (shifted >= dt_[0]) & (shifted <= dt_[-1])
-        if inside.sum() < 10:
-            continue
-        diff = np.interp(shifted[inside], dt_, dv_) - sim_v[inside]
-        cost[i] = float(np.mean(diff**2))
-    i = int(np.argmin(cost))
-    if not np.isfinite(cost[i]):
-        return 0.0
-    if 0 < i < len(lags) - 1 and np.isfinite(cost[i - 1]) and np.isfinite(cost[i + 1]):
-        c0, c1, c2 = cost[i - 1], cost[i], cost[i + 1]
-        denom = c0 - 2 * c1 + c2
-        if denom > 0:
-            return float(lags[i] + 0.5 * step_s * (c0 - c2) / denom)
-    return float(lags[i])
-
-
-def validate(
-    sim_trace: pd.DataFrame,
-    dyno: DynoData,
-    *,
-    cycle_trace: pd.DataFrame | None = None,
-    estimate_time_offset: bool = True,
-    apply_offset: bool = False,
-    max_offset_s: float = 5.0,
-    band_kmh: float = 2.0,
-    window_s: float = 1.0,
-    capacity_ah: float = 375.0,
-    nominal_voltage_v: float = 115.2,
-) -> ValidationReport:
-    """Compare a simulated trace (docs/architecture.md columns) with measured dyno data.
-
-    The dyno series are interpolated onto the simulation's time grid over the overlap of both.
-    Desired speed: ``cycle_trace`` (``time_s`` and ``speed_kmh`` or ``speed_desired_kmh``) if
-    given, else the trace's ``speed_desired_kmh``. Energy: ``∫U·I dt`` when the dyno data has
-    current and voltage, else SOC drop x ``capacity_ah`` x ``nominal_voltage_v``, the same way
-    for both sides."""
-    for col in ("time_s", "speed_kmh", "soc"):
-        if col not in sim_trace.columns:
-            raise HilError(f"validate: simulated trace has no {col!r} column")
-    st = sim_trace["time_s"].to_numpy(dtype=np.float64)
-    sv = sim_trace["speed_kmh"].to_numpy(dtype=np.float64)
-    notes: list[str] = []
-    if dyno.comments:
-        notes.append(f"source header: {dyno.comments[0]}")
-    notes += [f"loading: {n}" for n in dyno.notes]
-
-    if cycle_trace is not None:
-        vcol = "speed_kmh" if "speed_kmh" in cycle_trace.columns else "speed_desired_kmh"
-        if "time_s" not in cycle_trace.columns or vcol not in cycle_trace.columns:
-            raise HilError("validate: cycle_trace needs time_s and speed_kmh columns")
-        desired_full = np.interp(
-            st, cycle_trace["time_s"].to_numpy(float), cycle_trace[vcol].to_numpy(float)
-        )
-    elif "speed_desired_kmh" in sim_trace.columns:
-        desired_full = sim_trace["speed_desired_kmh"].to_numpy(dtype=np.float64)
-    else:
-        raise HilError("validate: no desired speed: give cycle_trace or a speed_desired_kmh column")
-
-    offset: float | None = None
-    if estimate_time_offset:
-        offset = estimate_offset(st, sv, dyno.time_s, dyno.speed_kmh, max_offset_s)
-        if abs(abs(offset) - max_offset_s) < 0.06:
-            notes.append(
-                f"the estimated time offset {offset:+.2f} s sits at the search limit "
-                f"+-{max_offset_s:g} s: the data may not match this cycle"
-            )
-    dyno_t = dyno.time_s - (offset if (apply_offset and offset is not None) else 0.0)
-
-    start = max(float(st[0]), float(dyno_t[0]))
-    end = min(float(st[-1]), float(dyno_t[-1]))
-    sel = (st >= start - 1e-9) & (st <= end + 1e-9)
-    if end <= start or sel.sum() < 2:
-        raise HilError(
-            f"validate: no time overlap between the simulation ({st[0]:g}..{st[-1]:g} s) and "
-            f"{dyno.source} ({dyno_t[0]:g}..{dyno_t[-1]:g} s)"
-        )
-    grid = st[sel]
-    sim_len, dyno_len = float(st[-1] - st[0]), float(dyno_t[-1] - dyno_t[0])
-    if abs(sim_len - dyno_len) > 1.0 or abs(st[0] - dyno_t[0]) > 1.0:
-        msg = (
-            f"the dyno data covers {dyno_t[0]:.1f}..{dyno_t[-1]:.1f} s, the simulation "
-            f"{st[0]:.1f}..{st[-1]:.1f} s: validation runs on the overlap {start:.1f}..{end:.1f} s"
-        )
-        notes.append(msg)
-        log.warning("validate: %s", msg)
-
-    v_sim = sv[sel]
-    v_des = desired_full[sel]
-    v_dyno = _interp_finite(dyno_t, dyno.speed_kmh, grid)
-    rmse_ds, max_ds = _rmse_max(v_dyno - v_sim)
-    rmse_sd, max_sd = _rmse_max(v_sim - v_des)
-    rmse_dd, max_dd = _rmse_max(v_dyno - v_des)
-    in_sim = inside_tolerance(grid, v_sim, v_des, band_kmh, window_s)
-    in_dyno = inside_tolerance(grid, v_dyno, v_des, band_kmh, window_s)
-
-    soc_sim = sim_trace["soc"].to_numpy(dtype=np.float64)[sel]
-    soc_dyno = (
-        _interp_finite(dyno_t, dyno.soc, grid)
-        if dyno.soc is not None
-        else np.full(len(grid), np.nan)
-    )
-    has_soc = bool(np.isfinite(soc_dyno).any())
-    soc_start_dyno = float(soc_dyno[0]) if has_soc else None
-    soc_end_dyno = float(soc_dyno[-1]) if has_soc else None
-
-    e_sim = e_dyno = None
-    if dyno.current_a is not None and dyno.voltage_v is not None:
-        method = "∫U·I dt"
-        p_dyno = _interp_finite(dyno_t, dyno.current_a * dyno.voltage_v, grid)
-        e_dyno = float(np.trapezoid(p_dyno, grid)) / 3.6e6
-        if {"battery_current_a", "battery_voltage_v"} <= set(sim_trace.columns):
-            p_sim = (sim_trace["battery_current_a"] * sim_trace["battery_voltage_v"]).to_numpy()
-            e_sim = float(np.trapezoid(p_sim[sel], grid)) / 3.6e6
-    elif has_soc:
-        method = f"ΔSOC x {capacity_ah:g} Ah x {nominal_voltage_v:g} V"
-        scale = capacity_ah * nominal_voltage_v / 1000.0
-        e_sim = float(soc_sim[0] - soc_sim[-1]) * scale
-        e_dyno = float(soc_dyno[0] - soc_dyno[-1]) * scale
-        notes.append(
-            "energy from the SOC drop: the dyno SOC's resolution limits it "
-            f"(a 0.4 % SOC step is {0.004 * scale:.2f} kWh)"
-        )
-    else:
-        method = "no SOC, current or voltage in the dyno data"
-    err_pct = (
-        100.0 * (e_sim - e_dyno) / e_dyno
-        if e_sim is not None and e_dyno is not None and abs(e_dyno) > 1e-12
-        else None
-    )
-
-    return ValidationReport(
-        source=dyno.source,
-        n_samples=int(len(grid)),
-        overlap_start_s=float(grid[0]),
-        overlap_end_s=float(grid[-1]),
-        sim_duration_s=sim_len,
-        dyno_duration_s=dyno_len,
-        offset_s=offset,
-        offset_applied=bool(apply_offset and offset is not None),
-        speed_rmse_dyno_vs_sim_kmh=rmse_ds,
-        speed_max_dyno_vs_sim_kmh=max_ds,
-        speed_rmse_sim_vs_desired_kmh=rmse_sd,
-        speed_max_sim_vs_desired_kmh=max_sd,
-        speed_rmse_dyno_vs_desired_kmh=rmse_dd,
-        speed_max_dyno_vs_desired_kmh=max_dd,
-        inside_tolerance_sim=float(in_sim.mean()),
-        inside_tolerance_dyno=float(in_dyno[np.isfinite(v_dyno)].mean()),
-        band_kmh=band_kmh,
-        window_s=window_s,
-        soc_start_sim=float(soc_sim[0]),
-        soc_end_sim=float(soc_sim[-1]),
-        soc_start_dyno=soc_start_dyno,
-        soc_end_dyno=soc_end_dyno,
-        soc_end_error=None if soc_end_dyno is None else float(soc_sim[-1] - soc_end_dyno),
-        energy_sim_kwh=e_sim,
-        energy_dyno_kwh=e_dyno,
-        energy_error_pct=err_pct,
-        energy_method=method,
-        notes=notes,
-    )

@@ -1,9 +1,12 @@
-"""The paper report: REPORT.md with our numbers beside the paper's, and PNG figures like the
-paper's Figures 12-19 (speed, alpha, torques, SOC, efficiency, loss, convergence)."""
+"""Reports: the paper's (REPORT.md with our numbers beside the paper's, and PNG figures like the
+paper's Figures 12-19: speed, alpha, torques, SOC, efficiency, loss, convergence) and the
+dynamometer validation's (REPORT-validation.md and validation.png of ``hil validate``)."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 
@@ -13,11 +16,29 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from hil.sim.offline import energy_terms_kwh  # noqa: E402
+from hil.validate.compare import ValidationReport  # noqa: E402
+from hil.validate.dyno import DynoData  # noqa: E402
 from hil.validate.paper import PAPER_FIG17, PAPER_LOSS_REDUCTION, PaperResults  # noqa: E402
+
+if TYPE_CHECKING:
+    from hil.sim.config import RunConfig
 
 STRATEGY_COLORS = {"even": "tab:blue", "rule": "tab:orange", "anlpso": "tab:green",
                    "optimal": "black", "single": "tab:red"}  # fmt: skip
 CYCLE_TITLE = {"nedc": "NEDC (capped at 85 km/h)", "wltc": "WLTC class 3b (capped at 85 km/h)"}
+
+#: Section 4.2 of the paper: the dynamometer validation case, its end SOCs (label, SOC %, line
+#: style, colour, as marks in the SOC plot) and what the paper says about it.
+PAPER_CASE = {"cycle": "nedc", "strategy": "even", "regen": False, "soc0": 0.9}
+PAPER_SOC_END_MARKS = (
+    ("paper simulation end 84.87 %", 84.87, "--", "tab:green"),
+    ("paper dynamometer end 84.8 %", 84.8, ":", "tab:red"),
+)
+PAPER_NOTE = (
+    "Paper, section 4.2 (NEDC, even split, no regeneration, SOC 90 % at the start): the SOC ends "
+    "at 84.87 % in the paper's simulation and 84.8 % on the dynamometer; the simulated speed is "
+    "within +-0.5 km/h of the measured one."
+)
 
 
 def _fmt(v, nd=4) -> str:
@@ -116,23 +137,79 @@ def plot_fig17(res: PaperResults, out: Path, which: str = "paper") -> Path:
                  "seeds, dashed = exhaustive optimum (cf. paper Fig. 17)")  # fmt: skip
 
 
-def plot_validation(res: PaperResults, out: Path) -> Path:
-    """Figure 12: the validation case, speed tracking and SOC."""
-    tr = res.validation["result"].trace
-    fig, axes = plt.subplots(2, 1, figsize=(12, 6), sharex=True)
-    axes[0].plot(tr.time_s, tr.speed_desired_kmh, color="0.6", lw=2.5, label="desired")
-    axes[0].plot(tr.time_s, tr.speed_kmh, color="k", lw=0.8, label="simulated")
-    axes[0].set_ylabel("speed (km/h)")
-    axes[1].plot(tr.time_s, tr.soc * 100, color="tab:blue", label="simulated (ours)")
-    axes[1].axhline(84.87, color="tab:green", ls="--", label="paper simulation end 84.87 %")
-    axes[1].axhline(84.8, color="tab:red", ls=":", label="paper dynamometer end 84.8 %")
-    axes[1].set_ylabel("SOC (%)")
-    axes[1].set_xlabel("time (s)")
-    for ax in axes:
-        ax.legend(loc="lower left")
+def plot_validation(
+    trace: pd.DataFrame,
+    path: Path,
+    *,
+    dyno: DynoData | None = None,
+    report: ValidationReport | None = None,
+    soc_marks: Sequence[tuple[str, float, str, str]] = (),
+    title: str = "Validation",
+) -> Path:
+    """Speed (desired, simulated, measured) and SOC (simulated, measured, ``soc_marks`` as
+    horizontal lines: label, SOC %, line style, colour) over time, with the errors of ``report``
+    in the panel titles and its overlap shaded: ``hil validate``'s validation.png, and with the
+    paper's end SOCs as marks its Figure 12."""
+    fig, (ax_v, ax_s) = plt.subplots(2, 1, figsize=(12, 6.5), sharex=True)
+    t = trace["time_s"].to_numpy()
+    if "speed_desired_kmh" in trace:
+        ax_v.plot(t, trace["speed_desired_kmh"], color="0.6", lw=2.5, label="desired")
+    ax_v.plot(t, trace["speed_kmh"], color="k", lw=0.8, label="simulated")
+    ax_s.plot(t, 100 * trace["soc"], color="tab:blue", lw=1.2, label="simulated")
+    if dyno is not None:
+        ax_v.plot(dyno.time_s, dyno.speed_kmh, color="tab:orange", lw=0.8, label="dyno")
+        if dyno.soc is not None:
+            ax_s.step(dyno.time_s, 100 * dyno.soc, where="post", color="tab:orange", lw=1.0,
+                      label="dyno")  # fmt: skip
+    for label, soc_pct, style, color in soc_marks:
+        ax_s.axhline(soc_pct, color=color, ls=style, label=label)
+    if report is not None:
+        ax_v.set_title(
+            f"speed RMSE dyno vs sim {report.speed_rmse_dyno_vs_sim_kmh:.2f} km/h, "
+            f"max {report.speed_max_dyno_vs_sim_kmh:.2f} km/h",
+            fontsize=10,
+        )
+        end = f"SOC at the end: sim {100 * report.soc_end_sim:.2f} %"
+        if report.soc_end_dyno is not None:
+            end += f", dyno {100 * report.soc_end_dyno:.2f} %"
+        ax_s.set_title(end, fontsize=10)
+        for ax in (ax_v, ax_s):
+            ax.axvspan(report.overlap_start_s, report.overlap_end_s, color="tab:green", alpha=0.04)
+    ax_v.set_ylabel("speed (km/h)")
+    ax_s.set_ylabel("SOC (%)")
+    ax_s.set_xlabel("time (s)")
+    ax_v.legend(loc="upper left")
+    ax_s.legend(loc="lower left")
+    for ax in (ax_v, ax_s):
         ax.grid(alpha=0.3)
-    return _save(fig, out / "fig12_validation.png",
-                 "Validation case: NEDC, even split, no regeneration, SOC 90 % (cf. paper Fig. 12)")  # fmt: skip
+    return _save(fig, path, title)
+
+
+def is_paper_case(summary: Mapping[str, Any], soc0: float) -> bool:
+    """True for the paper's dynamometer case (NEDC, even, no regeneration, SOC0 0.9)."""
+    return (
+        str(summary.get("cycle", "")).startswith(PAPER_CASE["cycle"])
+        and summary.get("strategy") == PAPER_CASE["strategy"]
+        and summary.get("regen") is PAPER_CASE["regen"]
+        and abs(soc0 - PAPER_CASE["soc0"]) < 1e-9
+    )
+
+
+def validation_markdown(
+    report: ValidationReport, summary: Mapping[str, Any], config: RunConfig
+) -> str:
+    """REPORT-validation.md: the report's Markdown with the simulated run said under its title
+    (and the paper's numbers for the paper's case)."""
+    s = summary
+    head = [
+        f"Simulation: cycle {s['cycle']}, strategy {s['strategy']}, powertrain {s['powertrain']}, "
+        f"regeneration {'on' if s['regen'] else 'off'}, SOC0 {config.soc0:g}, "
+        f"step {config.dt_s:g} s, config `{config.source}`.",
+    ]
+    if is_paper_case(s, config.soc0):
+        head.append(PAPER_NOTE)
+    first, rest = report.to_markdown().split("\n", 1)
+    return "\n".join([first, "", *head, rest])
 
 
 def _table5_md(t5: pd.DataFrame) -> str:
@@ -159,7 +236,15 @@ def _table5_md(t5: pd.DataFrame) -> str:
 def write_report(res: PaperResults, out: Path) -> Path:
     """REPORT.md and the PNG figures into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
-    figs = [plot_validation(res, out)]
+    figs = [
+        plot_validation(
+            res.validation["result"].trace,
+            out / "fig12_validation.png",
+            soc_marks=PAPER_SOC_END_MARKS,
+            title="Validation case: NEDC, even split, no regeneration, SOC 90 % "
+            "(cf. paper Fig. 12)",
+        )
+    ]
     for cyc in ("nedc", "wltc"):
         figs += [plot_strategies(res, cyc, out), plot_efficiency_loss(res, cyc, out)]
     figs += [plot_fig17(res, out, "paper"), plot_fig17(res, out, "hard")]
