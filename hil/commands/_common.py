@@ -123,6 +123,8 @@ SUMMARY_LABELS = {
     "soc_end": ("SOC at the end", ""),
     "tracking_error_max_unlimited_kmh": ("tracking error max (vehicle not limited)", "km/h"),
     "tracking_error_rms_kmh": ("tracking error RMS", "km/h"),
+    "torque_limited_s": ("torque-limited (cycle asks more)", "s"),
+    "speed_limited_s": ("speed-limited (motors at max speed)", "s"),
     "single_dual_switches": ("single/dual switches", ""),
     "vcu_compute_median_us": ("VCU step median", "us"),
     "vcu_compute_p99_us": ("VCU step p99", "us"),
