@@ -6,6 +6,7 @@ import math
 from pathlib import Path
 
 import can
+import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
@@ -19,6 +20,8 @@ from hil.can.codec import (
     load_dbc,
     signals_of,
 )
+from hil.can.e2e import counter_errors, crc8_j1850_rows, crc_after_data_id, frame_crc
+from hil.can.layout import MessageLayout
 from hil.errors import HilError
 from vcu_sim.interface import Mode, VcuInputs, VcuOutputs
 
@@ -69,6 +72,13 @@ def test_e2e_crc_covers_data_id_le_and_bytes_1_to_7(data: bytes, frame_id: int) 
     expected = crc8_bitwise(bytes([frame_id & 0xFF, frame_id >> 8]) + data[1:])
     assert e2e_crc(frame_id, data) == expected
     assert e2e_crc(frame_id, bytes([data[0] ^ 0xFF]) + data[1:]) == expected  # byte 0 excluded
+
+
+@given(st.binary(min_size=8, max_size=8), st.integers(0, 0x7FF))
+def test_one_crc_for_frames_bytes_and_arrays(data: bytes, frame_id: int) -> None:
+    want = crc8_bitwise(bytes([frame_id & 0xFF, frame_id >> 8]) + data[1:])
+    assert frame_crc(crc_after_data_id(frame_id), data) == want
+    assert crc8_j1850_rows(np.frombuffer(data, np.uint8)[None, :]).tolist() == [crc8_j1850(data)]
 
 
 def test_encoder_fills_crc_of_data_id_and_payload() -> None:
@@ -151,6 +161,21 @@ def test_jumping_counter_rejected_then_resynced() -> None:
     rx2 = Receiver(DB)
     assert rx2.feed(enc.encode("DYNO_Driver", DRIVER, counter=15), 0.0) == "DYNO_Driver"
     assert rx2.feed(enc.encode("DYNO_Driver", DRIVER, counter=0), 0.1) == "DYNO_Driver"
+
+
+@given(st.lists(st.integers(0, 15), min_size=1, max_size=40))
+def test_receiver_and_array_counter_check_apply_one_rule(counters: list[int]) -> None:
+    enc, rx = Encoder(DB), Receiver(DB)
+    for k, c in enumerate(counters):  # 1 us apart: rejected frames never let it time out
+        rx.feed(enc.encode("DYNO_Driver", DRIVER, counter=c), k * 1e-6)
+    repeats, jumps = counter_errors(np.array(counters, np.uint8))
+    assert rx.stats["DYNO_Driver"].counter_errors == repeats + jumps
+    assert rx.stats["DYNO_Driver"].accepted == len(counters) - repeats - jumps
+
+
+def test_counter_errors_tells_repeats_from_jumps() -> None:
+    assert counter_errors(np.array([14, 15, 0, 0, 1, 4, 5], np.uint8)) == (1, 1)
+    assert counter_errors(np.array([3], np.uint8)) == (0, 0)
 
 
 def test_first_frame_resyncs_any_counter() -> None:
@@ -495,6 +520,37 @@ def test_messages_cantools_must_pack_still_work(tmp_path: Path) -> None:
     assert rx.values["intel_value"] == 520  # clamped
     assert enc.clamped == {"intel_value": 1}
     assert rx.fresh("A_Mixed", 0.1) and not rx.fresh("A_Mixed", 0.1001)  # 5 x 20 ms
+
+
+def test_layout_leaves_motorola_signals_to_cantools(tmp_path: Path) -> None:
+    path = tmp_path / "mixed.dbc"
+    path.write_text(MOTOROLA_DBC)
+    lay = MessageLayout.of(load_dbc(path).get_message_by_name("A_Mixed"))
+    assert [s.name for s in lay.fast] == ["a_mixed_crc", "a_mixed_counter", "intel_value"]
+    assert lay.slow == ("big_endian_value",)
+    assert [s.name for s in lay.payload] == ["big_endian_value", "intel_value"]
+    assert (lay.crc_signal, lay.counter_signal, lay.key) == (
+        "a_mixed_crc",
+        "a_mixed_counter",
+        0x500,
+    )
+    intel = lay.signals[3]
+    assert (intel.start, intel.mask, intel.minimum, intel.maximum) == (32, 255, 10, 520)
+    data = bytes.fromhex("00 01 fb 2e 7f 00 00 00")
+    assert lay.decode(data) == {
+        "a_mixed_crc": 0,
+        "a_mixed_counter": 1,
+        "big_endian_value": pytest.approx(-123.4),
+        "intel_value": 127 * 2 + 10,
+    }
+
+
+@given(st.sampled_from([m.name for m in DB.messages]), st.binary(min_size=8, max_size=8))
+def test_layout_decode_equals_cantools(name: str, data: bytes) -> None:
+    msg = DB.get_message_by_name(name)
+    lay = MessageLayout.of(msg)
+    assert lay.slow == ()  # every project signal takes the shift-and-mask path
+    assert lay.decode(data) == msg.decode(data, decode_choices=False, scaling=True)
 
 
 def test_dbc_without_e2e_signals_is_refused(tmp_path: Path) -> None:

@@ -3,9 +3,10 @@
 Every message of ``dbc/dual_ev.dbc`` carries ``<msg>_crc`` in byte 0 and ``<msg>_counter`` in the
 low nibble of byte 1 (docs/architecture.md). cantools parses the DBC and does not fill counters or
 CRCs; this module does, on send (:class:`Encoder`), and checks them plus freshness on receipt
-(:class:`Receiver`). Per-message metadata is compiled once per object: Intel integer signals are
-packed with precompiled shifts, bit for bit as cantools' ``Message.encode``/``decode`` would
-(tested), other layouts go through cantools; the per-frame paths do no DBC look-ups by name.
+(:class:`Receiver`). The CRC and counter rules are :mod:`hil.can.e2e`'s. Per-message metadata is
+compiled once per object (:mod:`hil.can.layout`): Intel integer signals are packed with
+precompiled shifts, bit for bit as cantools' ``Message.encode``/``decode`` would (tested), other
+layouts go through cantools; the per-frame paths do no DBC look-ups by name.
 """
 
 from __future__ import annotations
@@ -24,6 +25,16 @@ import cantools
 import cantools.database
 
 import dbc
+from hil.can.e2e import (
+    COUNTER_MASK,
+    COUNTER_MODULO,
+    FRAME_LENGTH,
+    crc8_j1850,
+    crc_after_data_id,
+    e2e_crc,
+    frame_crc,
+)
+from hil.can.layout import MessageLayout, SignalLayout
 from hil.errors import HilError
 
 __all__ = [
@@ -39,8 +50,6 @@ __all__ = [
     "signals_of",
 ]
 
-FRAME_LENGTH = 8
-COUNTER_MODULO = 16
 DEFAULT_TIMEOUT_CYCLES = 5.0
 
 # --------------------------------------------------------------------------------------------
@@ -73,61 +82,7 @@ def load_dbc(path: str | Path | None = None) -> cantools.database.Database:
 
 
 # --------------------------------------------------------------------------------------------
-# CRC-8 SAE J1850 (AUTOSAR Crc_CalculateCRC8): poly 0x1D, init 0xFF, xor-out 0xFF, no reflection
-
-
-def _make_table(poly: int) -> tuple[int, ...]:
-    table = []
-    for byte in range(256):
-        crc = byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-        table.append(crc)
-    return tuple(table)
-
-
-_CRC8_TABLE = _make_table(0x1D)
-
-
-def crc8_j1850(data: bytes) -> int:
-    """CRC-8 SAE J1850 of ``data`` as AUTOSAR ``Crc_CalculateCRC8`` (``b"123456789"`` -> 0x4B)."""
-    table = _CRC8_TABLE
-    crc = 0xFF
-    for b in data:
-        crc = table[crc ^ b]
-    return crc ^ 0xFF
-
-
-def _crc_after_data_id(frame_id: int) -> int:
-    """CRC register after the 16-bit data id (little-endian), before the payload bytes."""
-    table = _CRC8_TABLE
-    crc = table[0xFF ^ (frame_id & 0xFF)]
-    return table[crc ^ ((frame_id >> 8) & 0xFF)]
-
-
-def e2e_crc(frame_id: int, data: bytes) -> int:
-    """E2E CRC of a frame: CRC-8 over the data id (= frame id, 2 bytes LE) then bytes 1..7."""
-    return crc8_j1850(bytes((frame_id & 0xFF, (frame_id >> 8) & 0xFF)) + bytes(data[1:8]))
-
-
-# --------------------------------------------------------------------------------------------
 # Per-message metadata, compiled once
-
-
-@dataclass(slots=True)
-class _SignalMeta:
-    name: str
-    minimum: float  # physical range used for clamping (DBC min/max within the bit range)
-    maximum: float
-    start: int
-    mask: int  # (1 << length) - 1
-    sign_bit: int  # 1 << (length - 1) if signed else 0
-    raw_min: int
-    raw_max: int
-    scale: float
-    offset: float
-    identity: bool  # scale 1, offset 0: the raw integer is the value
-    int_scale: bool  # integer scale and offset (cantools' LinearIntegerConversion)
 
 
 @dataclass(slots=True)
@@ -135,38 +90,14 @@ class _MessageMeta:
     name: str
     frame_id: int
     message: Any  # cantools.database.Message
+    layout: MessageLayout
     senders: tuple[str, ...]
     crc_signal: str
     counter_signal: str
     cycle_s: float
     crc_seed: int
-    payload: tuple[_SignalMeta, ...]  # every signal except crc/counter
-    fast: bool  # all signals Intel integers: packed here rather than by cantools
-    unpack: tuple[tuple[str, int, int, int, float, float, bool], ...]  # for _decode_fast
-
-
-def _signal_meta(s: Any) -> _SignalMeta:
-    if s.is_signed:
-        raw_min, raw_max = -(1 << (s.length - 1)), (1 << (s.length - 1)) - 1
-    else:
-        raw_min, raw_max = 0, (1 << s.length) - 1
-    lo, hi = raw_min * s.scale + s.offset, raw_max * s.scale + s.offset
-    lo = lo if s.minimum is None else max(float(s.minimum), lo)
-    hi = hi if s.maximum is None else min(float(s.maximum), hi)
-    return _SignalMeta(
-        name=s.name,
-        minimum=lo,
-        maximum=hi,
-        start=s.start,
-        mask=(1 << s.length) - 1,
-        sign_bit=(1 << (s.length - 1)) if s.is_signed else 0,
-        raw_min=raw_min,
-        raw_max=raw_max,
-        scale=s.scale,
-        offset=s.offset,
-        identity=s.scale == 1 and s.offset == 0,
-        int_scale=isinstance(s.scale, int) and isinstance(s.offset, int),
-    )
+    payload: tuple[SignalLayout, ...]  # every signal except crc/counter
+    fast: bool  # all signals fit a word: packed here rather than by cantools
 
 
 def _compile(db: cantools.database.Database) -> dict[str, _MessageMeta]:
@@ -174,49 +105,31 @@ def _compile(db: cantools.database.Database) -> dict[str, _MessageMeta]:
     metas: dict[str, _MessageMeta] = {}
     for msg in db.messages:
         low = msg.name.lower()
-        crc_name, ctr_name = f"{low}_crc", f"{low}_counter"
-        by_name = {s.name: s for s in msg.signals}
-        crc, ctr = by_name.get(crc_name), by_name.get(ctr_name)
-        if crc is None or (crc.start, crc.length, crc.byte_order) != (0, 8, "little_endian"):
-            raise HilError(f"DBC message {msg.name}: expected signal {crc_name} as 0|8@1+ (byte 0)")
-        if ctr is None or (ctr.start, ctr.length, ctr.byte_order) != (8, 4, "little_endian"):
-            raise HilError(f"DBC message {msg.name}: expected signal {ctr_name} as 8|4@1+")
+        layout = MessageLayout.of(msg)
+        if layout.crc_signal is None:
+            raise HilError(f"DBC message {msg.name}: expected signal {low}_crc as 0|8@1+ (byte 0)")
+        if layout.counter_signal is None:
+            raise HilError(f"DBC message {msg.name}: expected signal {low}_counter as 8|4@1+")
         if msg.length != FRAME_LENGTH or msg.is_extended_frame or msg.is_multiplexed():
             raise HilError(
                 f"DBC message {msg.name}: expected a standard-id, 8-byte, non-multiplexed frame"
             )
         if not msg.cycle_time:
             raise HilError(f"DBC message {msg.name}: GenMsgCycleTime missing or 0")
-        fast = all(s.byte_order == "little_endian" and not s.is_float for s in msg.signals)
-        sigs = [_signal_meta(s) for s in msg.signals]
         metas[msg.name] = _MessageMeta(
             name=msg.name,
             frame_id=msg.frame_id,
             message=msg,
+            layout=layout,
             senders=tuple(msg.senders),
-            crc_signal=crc_name,
-            counter_signal=ctr_name,
+            crc_signal=layout.crc_signal,
+            counter_signal=layout.counter_signal,
             cycle_s=msg.cycle_time / 1000.0,
-            crc_seed=_crc_after_data_id(msg.frame_id),
-            payload=tuple(m for m in sigs if m.name not in (crc_name, ctr_name)),
-            fast=fast,
-            unpack=tuple(
-                (m.name, m.start, m.mask, m.sign_bit, m.scale, m.offset, m.identity) for m in sigs
-            ),
+            crc_seed=crc_after_data_id(msg.frame_id),
+            payload=layout.payload,
+            fast=not layout.slow,
         )
     return metas
-
-
-def _decode_fast(meta: _MessageMeta, data: bytes | bytearray) -> dict[str, float]:
-    """Intel integer signals as cantools decodes them (raw * scale + offset), without cantools."""
-    word = int.from_bytes(data, "little")
-    out: dict[str, float] = {}
-    for name, start, mask, sign_bit, scale, offset, identity in meta.unpack:
-        raw = (word >> start) & mask
-        if raw & sign_bit:
-            raw -= mask + 1
-        out[name] = raw if identity else raw * scale + offset
-    return out
 
 
 def _resolve_db(db: cantools.database.Database | str | Path | None) -> cantools.database.Database:
@@ -268,6 +181,10 @@ class Encoder:
     def frame_id(self, message_name: str) -> int:
         """Frame id of ``message_name``."""
         return self._meta(message_name).frame_id
+
+    def layout(self, message_name: str) -> MessageLayout:
+        """The compiled signals of ``message_name``; its ``decode`` undoes :meth:`encode`."""
+        return self._meta(message_name).layout
 
     def _meta(self, message_name: str) -> _MessageMeta:
         meta = self._metas.get(message_name)
@@ -336,11 +253,7 @@ class Encoder:
             out[meta.crc_signal] = 0
             out[meta.counter_signal] = ctr
             data = bytearray(meta.message.encode(out, scaling=True, padding=False, strict=False))
-        table = _CRC8_TABLE
-        crc = meta.crc_seed
-        for i in range(1, FRAME_LENGTH):
-            crc = table[crc ^ data[i]]
-        data[0] = crc ^ 0xFF
+        data[0] = frame_crc(meta.crc_seed, data)
         self.sent[message_name] += 1
         return can.Message(
             arbitration_id=meta.frame_id,
@@ -482,14 +395,10 @@ class Receiver:
         if msg.dlc != FRAME_LENGTH or len(data) != FRAME_LENGTH:
             self.stats.wrong_length += 1
             return None
-        table = _CRC8_TABLE
-        crc = st.meta.crc_seed
-        for i in range(1, FRAME_LENGTH):
-            crc = table[crc ^ data[i]]
-        if crc ^ 0xFF != data[0]:
+        if frame_crc(st.meta.crc_seed, data) != data[0]:
             st.stats.crc_errors += 1
             return None
-        counter = data[1] & 0x0F
+        counter = data[1] & COUNTER_MASK
         last_ok = st.last_ok_s
         prev = st.last_counter
         if last_ok is None:
@@ -501,16 +410,14 @@ class Receiver:
                 st.stats.timeouts += 1
         else:
             resync = False
-        if counter == prev or not (resync or prev is None or counter == (prev + 1) % 16):
+        if counter == prev or not (
+            resync or prev is None or counter == (prev + 1) % COUNTER_MODULO
+        ):
             st.last_counter = counter
             st.stats.counter_errors += 1
             return None
         try:
-            meta = st.meta
-            if meta.fast:
-                decoded = _decode_fast(meta, data)
-            else:
-                decoded = meta.message.decode(data, decode_choices=False, scaling=True)
+            decoded = st.meta.layout.decode(data)
         except Exception:  # cannot happen for a well-formed DBC; never crash the loop
             st.stats.crc_errors += 1
             return None

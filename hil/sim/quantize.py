@@ -8,7 +8,7 @@ from dataclasses import fields
 
 import cantools
 
-from hil.can.codec import Encoder, _decode_fast, fill_dataclass, load_dbc, messages_for_fields
+from hil.can.codec import Encoder, fill_dataclass, load_dbc, messages_for_fields
 from vcu_sim.interface import VcuInputs, VcuOutputs
 
 
@@ -20,17 +20,17 @@ class DbcQuantizer:
         self.enc = Encoder(self.db)
         self._in = list(messages_for_fields(self.db, VcuInputs))
         self._out = list(messages_for_fields(self.db, VcuOutputs))
-        self._metas = {n: self.enc._meta(n) for n in (*self._in, *self._out)}
+        self._layouts = {n: self.enc.layout(n) for n in (*self._in, *self._out)}
         self._in_fields = [f.name for f in fields(VcuInputs)]
         self._out_fields = [f.name for f in fields(VcuOutputs)]
         # Signals of those frames that are not VCU fields (actual torque, step echo, ...): 0.
-        self._pad = {s.name: 0.0 for m in self._metas.values() for s in m.payload}
+        self._pad = {s.name: 0.0 for m in self._layouts.values() for s in m.payload}
 
     def _round_trip(self, names: list[str], values: dict[str, float]) -> dict[str, float]:
         out: dict[str, float] = {}
         for name in names:
             msg = self.enc.encode(name, values)
-            out.update(_decode_fast(self._metas[name], msg.data))
+            out.update(self._layouts[name].decode(msg.data))
         return out
 
     def inputs(self, inp: VcuInputs) -> VcuInputs:
