@@ -30,8 +30,10 @@ except ModuleNotFoundError:  # run from a checkout without installing
 
 import can  # noqa: E402
 
-from hil.can.codec import e2e_crc, load_dbc  # noqa: E402
-from hil.logs.decode import _payload_crc, decode_frames, read_frames  # noqa: E402
+from hil.can.codec import load_dbc  # noqa: E402
+from hil.can.e2e import e2e_crc, payload_crc  # noqa: E402
+from hil.logs.candump import read_frames  # noqa: E402
+from hil.logs.decode import decode_frames  # noqa: E402
 
 #: One lock-step: the plant's node frames, the sync frame, then the VCU's answers.
 STEP_ORDER = (
@@ -87,7 +89,7 @@ def write_candump(path: Path, n_frames: int, db: Any, seed: int = 0) -> int:
                 continue
             w |= _raw_series(sig, k, rng) << np.uint64(sig.start)
         w |= (k.astype(np.uint64) & np.uint64(0xF)) << np.uint64(8)
-        w |= _payload_crc(msg.frame_id).of(w).astype(np.uint64)
+        w |= payload_crc(msg.frame_id).of(w).astype(np.uint64)
         words[:, j] = w
     ids = np.tile(np.array([m.frame_id for m in msgs], np.int64), steps)[:n_frames]
     words = words.reshape(-1)[:n_frames]

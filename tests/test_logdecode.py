@@ -13,14 +13,17 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hil.can.codec import e2e_crc, load_dbc
+from hil.can.codec import load_dbc
+from hil.can.e2e import crc8_j1850_rows, e2e_crc, payload_crc
 from hil.errors import HilError
-from hil.logs.decode import (
-    _payload_crc,
-    crc8_j1850_rows,
-    decode_log,
-    parse_candump,
-    read_frames,
+from hil.logs.candump import parse_candump, read_frames
+from hil.logs.decode import decode_log
+from hil.logs.formats import (
+    CAN_ONLY_SUFFIXES,
+    CANDUMP_SUFFIX,
+    LOGREADER_SUFFIXES,
+    READ_SUFFIXES,
+    WRITE_SUFFIXES,
 )
 
 DB = load_dbc()
@@ -74,7 +77,7 @@ def test_crc8_check_value_and_table_form_match_codec() -> None:
     rng = np.random.default_rng(7)
     payload = rng.integers(0, 256, (500, 8), dtype=np.uint8)
     for fid in (0x100, 0x191, 0x311, 0x7FF):
-        got = _payload_crc(fid).of(payload.view("<u8").ravel())
+        got = payload_crc(fid).of(payload.view("<u8").ravel())
         want = [e2e_crc(fid, bytes(row)) for row in payload]
         assert got.tolist() == want
 
@@ -82,7 +85,7 @@ def test_crc8_check_value_and_table_form_match_codec() -> None:
 @given(st.integers(0, 0x7FF), st.binary(min_size=8, max_size=8))
 def test_payload_crc_property(fid: int, data: bytes) -> None:
     w = np.frombuffer(data, "<u8")
-    assert int(_payload_crc(fid).of(w)[0]) == e2e_crc(fid, data)
+    assert int(payload_crc(fid).of(w)[0]) == e2e_crc(fid, data)
 
 
 # --------------------------------------------------------------------------------------------
@@ -197,7 +200,18 @@ def test_irregular_lengths_take_the_general_path() -> None:
     assert (f.data[8, :8] == 0xAB).all()
 
 
-@pytest.mark.parametrize("suffix", [".asc", ".blf", ".csv", ".trc", ".mf4"])
+def test_format_tables_name_python_can_readers_and_writers() -> None:
+    assert READ_SUFFIXES == (CANDUMP_SUFFIX, *LOGREADER_SUFFIXES) == (
+        ".log", ".asc", ".blf", ".csv", ".trc", ".mf4"
+    )  # fmt: skip
+    assert set(LOGREADER_SUFFIXES) <= set(can.io.player.MESSAGE_READERS)
+    assert set(WRITE_SUFFIXES) <= set(can.io.logger.MESSAGE_WRITERS)
+    assert set(WRITE_SUFFIXES) <= set(READ_SUFFIXES)  # whatever is recorded can be decoded
+    assert WRITE_SUFFIXES[0] == CANDUMP_SUFFIX  # the default recording is the fast one to read
+    assert CAN_ONLY_SUFFIXES == (".log", ".asc", ".blf", ".trc", ".mf4")
+
+
+@pytest.mark.parametrize("suffix", LOGREADER_SUFFIXES)
 def test_other_formats_via_python_can(tmp_path: Path, suffix: str) -> None:
     t0 = 1_700_000_000.0
     msgs = [

@@ -7,7 +7,9 @@ from pathlib import Path
 
 from hil.can.codec import load_dbc
 from hil.errors import HilError
-from hil.logs.decode import CANDUMP_SUFFIX, READER_SUFFIXES, DecodedLog, decode_frames, read_frames
+from hil.logs.candump import read_frames
+from hil.logs.decode import DecodedLog, decode_frames
+from hil.logs.formats import READ_SUFFIXES
 from hil.rerun.live import add_hil_rerun_arguments, save_decoded
 
 OUT_SUFFIXES = (".parquet", ".csv")
@@ -15,7 +17,7 @@ OUT_SUFFIXES = (".parquet", ".csv")
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``decode`` subcommand."""
-    formats = ", ".join((CANDUMP_SUFFIX, *READER_SUFFIXES))
+    formats = ", ".join(READ_SUFFIXES)
     parser = subparsers.add_parser(
         "decode",
         help="decode a CAN log with the DBC: summary, E2E check, table (Parquet/CSV)",

@@ -36,6 +36,7 @@ from typing import Any
 import can
 
 from hil.errors import HilError
+from hil.logs.formats import WRITE_SUFFIXES
 
 log = logging.getLogger(__name__)
 
@@ -52,7 +53,7 @@ __all__ = [
 ]
 
 #: Log formats a Recorder writes (file suffixes), the first is the default.
-FORMATS = (".log", ".asc", ".blf", ".csv", ".trc", ".mf4")
+FORMATS = WRITE_SUFFIXES
 #: Formats whose file is complete up to the last flush while being written.
 STREAMED = (".log", ".asc", ".blf", ".csv", ".trc")
 _TEXT = (".log", ".asc", ".csv", ".trc")

@@ -36,8 +36,10 @@ import pandas as pd
 
 from hil.can.bus import CLOCKS
 from hil.can.codec import Encoder, load_dbc, messages_for_fields
+from hil.can.e2e import crc8_j1850_rows
 from hil.errors import HilError
-from hil.logs.decode import Frames, Problems, crc8_j1850_rows, decode_frames
+from hil.logs.decode import decode_frames
+from hil.logs.frames import Frames, Problems
 from hil.logs.recording import RUN_JSON
 from hil.rig.nodes import END, STEP_ECHO, SYNC, VCU_MESSAGES, Stopped, VcuNode
 from hil.sim.config import DEFAULT_CONFIG, RunConfig, load_config
