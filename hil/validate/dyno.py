@@ -32,7 +32,8 @@ log = logging.getLogger(__name__)
 FIELDS = ("time", "speed", "soc", "current", "voltage")
 REQUIRED = ("time", "speed")
 #: Suffixes read as CAN logs (decoded through ``hil.logs.decode`` with the project DBC).
-CAN_LOG_SUFFIXES = (".log", ".asc", ".blf", ".mf4", ".trc")
+from hil.logs.formats import CAN_ONLY_SUFFIXES as CAN_LOG_SUFFIXES  # noqa: E402, I001
+
 TABLE_SUFFIXES = (".csv", ".txt", ".xlsx", ".xlsm")
 
 #: Unit spellings (lower case, no spaces) -> factor to the internal unit.
