@@ -391,6 +391,21 @@ def test_fast_and_fallback_paths_equal_cantools(tmp_path: Path, frames: list) ->
                 assert math.isnan(got)  # not carried by this multiplexed frame
 
 
+def test_crc_is_checked_only_in_8_byte_frames(tmp_path: Path) -> None:
+    db = cantools.database.load_string(
+        'VERSION ""\nBU_: A\nBO_ 500 Short: 6 A\n SG_ short_crc : 0|8@1+ (1,0) [0|255] "" A\n'
+        'BO_ 501 Full: 8 A\n SG_ full_crc : 0|8@1+ (1,0) [0|255] "" A\n',
+        database_format="dbc",
+    )
+    msgs = [
+        can.Message(timestamp=1.0, arbitration_id=500, is_extended_id=False, data=bytes(6)),
+        can.Message(timestamp=2.0, arbitration_id=501, is_extended_id=False, data=bytes(8)),
+    ]
+    dec = decode_log(_write(tmp_path / "c.log", msgs), db)
+    assert e2e_crc(501, bytes(8)) == 0x65  # so the zero byte 0 of Full is a CRC error
+    assert dec.e2e == {"Full": {"frames": 1, "crc_errors": 1, "counter_errors": 0}}
+
+
 def test_to_wide_rows_per_frame_and_resampled_hold(tmp_path: Path) -> None:
     db = cantools.database.load_string(SMALL_DBC, database_format="dbc")
     msgs = [

@@ -196,7 +196,7 @@ def decode_frames(frames: Frames, db: Any, *, check_e2e: bool = True) -> Decoded
         tables[plan.name] = pd.DataFrame(
             {c: cols[c] for c in plan.columns}, index=pd.Index(t, name="t_s"), copy=False
         )
-        if check_e2e and (plan.crc_signal or plan.counter_signal):
+        if check_e2e and (_has_crc(plan) or plan.counter_signal):
             if one_channel:
                 chan = None
             else:
@@ -213,10 +213,15 @@ def decode_frames(frames: Frames, db: Any, *, check_e2e: bool = True) -> Decoded
     )
 
 
+def _has_crc(plan: MessageLayout) -> bool:
+    """The message carries the E2E CRC: its signal in byte 0 of an 8-byte frame."""
+    return plan.crc_signal is not None and plan.length == FRAME_LENGTH
+
+
 def _check_e2e(plan: MessageLayout, w: np.ndarray, chan: np.ndarray | None) -> dict[str, int]:
     """CRC and alive-counter errors of one message's payload words (per channel, file order)."""
     out = {"frames": int(w.size), "crc_errors": 0, "counter_errors": 0}
-    if plan.crc_signal and plan.length == FRAME_LENGTH and w.size:
+    if _has_crc(plan) and w.size:
         crc = payload_crc(plan.frame_id).of(w)
         out["crc_errors"] = int(np.count_nonzero(crc != (w & np.uint64(0xFF)).astype(np.uint8)))
     if plan.counter_signal:
