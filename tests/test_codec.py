@@ -122,11 +122,12 @@ def test_bad_crc_rejected_and_values_kept() -> None:
     assert rx.feed(can.Message(arbitration_id=0x110, data=bad, is_extended_id=False), 0.1) is None
     assert rx.stats["DYNO_Driver"].crc_errors == 1
     assert rx.values["accel_pedal"] == pytest.approx(0.25)
-    # the lost frame makes the next one a counter jump (0 -> 2); after that it is back
-    assert rx.feed(f2, 0.2) is None
-    assert rx.stats["DYNO_Driver"].counter_errors == 1
+    # the next valid frame after the lost one (counter 0 -> 2) is accepted: OK_SOME_LOST
+    assert rx.feed(f2, 0.2) == "DYNO_Driver"
+    assert rx.stats["DYNO_Driver"].counter_errors == 0
+    assert rx.stats["DYNO_Driver"].some_lost == 1
     assert rx.feed(f3, 0.3) == "DYNO_Driver"
-    assert rx.stats["DYNO_Driver"].accepted == 2
+    assert rx.stats["DYNO_Driver"].accepted == 3
 
 
 def test_bad_crc_in_byte_0_rejected() -> None:
@@ -153,11 +154,15 @@ def test_repeated_counter_rejected_then_next_accepted() -> None:
 def test_jumping_counter_rejected_then_resynced() -> None:
     enc, rx = Encoder(DB), Receiver(DB)
     assert rx.feed(enc.encode("DYNO_Driver", DRIVER, counter=3), 0.0) == "DYNO_Driver"
-    assert rx.feed(enc.encode("DYNO_Driver", DRIVER, counter=5), 0.1) is None
+    # a jump beyond max_delta_counter (2) is WRONG_SEQUENCE, and becomes the reference
+    assert rx.feed(enc.encode("DYNO_Driver", DRIVER, counter=6), 0.1) is None
     assert rx.stats["DYNO_Driver"].counter_errors == 1
-    assert rx.feed(enc.encode("DYNO_Driver", DRIVER, counter=6), 0.2) == "DYNO_Driver"
+    assert rx.stats["DYNO_Driver"].wrong_sequence == 1
+    assert rx.feed(enc.encode("DYNO_Driver", DRIVER, counter=6), 0.15) is None  # repeated
+    assert rx.stats["DYNO_Driver"].repeated == 1
+    assert rx.feed(enc.encode("DYNO_Driver", DRIVER, counter=8), 0.2) == "DYNO_Driver"
+    assert rx.stats["DYNO_Driver"].some_lost == 1
     # wrap 15 -> 0 is no jump
-    assert rx.feed(enc.encode("DYNO_Driver", DRIVER, counter=7), 0.3) == "DYNO_Driver"
     rx2 = Receiver(DB)
     assert rx2.feed(enc.encode("DYNO_Driver", DRIVER, counter=15), 0.0) == "DYNO_Driver"
     assert rx2.feed(enc.encode("DYNO_Driver", DRIVER, counter=0), 0.1) == "DYNO_Driver"
@@ -165,12 +170,18 @@ def test_jumping_counter_rejected_then_resynced() -> None:
 
 @given(st.lists(st.integers(0, 15), min_size=1, max_size=40))
 def test_receiver_and_array_counter_check_apply_one_rule(counters: list[int]) -> None:
+    """The log decoder's counter_errors counts every gap; the receiver tolerates gaps up to
+    max_delta_counter (OK_SOME_LOST) and rejects repeats and larger jumps."""
     enc, rx = Encoder(DB), Receiver(DB)
     for k, c in enumerate(counters):  # 1 us apart: rejected frames never let it time out
         rx.feed(enc.encode("DYNO_Driver", DRIVER, counter=c), k * 1e-6)
     repeats, jumps = counter_errors(np.array(counters, np.uint8))
-    assert rx.stats["DYNO_Driver"].counter_errors == repeats + jumps
-    assert rx.stats["DYNO_Driver"].accepted == len(counters) - repeats - jumps
+    step = (np.diff(np.array(counters, np.int16))) % 16
+    lost = int(np.count_nonzero((step >= 2) & (step <= rx.e2e.max_delta_counter)))
+    stats = rx.stats["DYNO_Driver"]
+    assert stats.counter_errors == repeats + jumps - lost
+    assert stats.some_lost == lost
+    assert stats.accepted == len(counters) - repeats - jumps + lost
 
 
 def test_counter_errors_tells_repeats_from_jumps() -> None:
@@ -280,7 +291,8 @@ def test_unknown_wrong_length_and_other_frames_are_counted_not_raised() -> None:
     assert s["DYNO_Driver"].accepted == 0 and s["DYNO_Driver"].crc_errors == 0
     assert rx.feed(good, 0.0) == "DYNO_Driver"
     assert rx.summary().startswith(
-        "accepted 1, crc 0, counter 0, timeouts 0, unknown id 2, wrong length 2"
+        "accepted 1 (0 after a loss), crc 0, counter 0, timeouts 0, out of range 0, "
+        "unknown id 2, wrong length 2"
     )
 
 
@@ -305,7 +317,7 @@ def test_out_of_range_values_are_clamped_and_counted() -> None:
         ),
         0.0,
     )
-    assert rx.values["accel_pedal"] == pytest.approx(6.5535)
+    assert rx.values["accel_pedal"] == pytest.approx(1.0)  # the DBC's physical range [0|1]
     assert rx.values["brake_cmd"] == 0.0
     assert rx.values["vehicle_speed_kmh"] == 0.0
     rx.feed(

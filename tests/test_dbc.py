@@ -138,16 +138,24 @@ def test_signal_names_lower_case_unique_commented() -> None:
     assert all(s.comment for m in DB.messages for s in m.signals)
 
 
-def test_min_max_are_the_bit_range() -> None:
+#: Signals whose DBC range is their physical range (receivers reject frames outside it); every
+#: other signal's range is its whole bit range.
+PHYSICAL_RANGES = {"accel_pedal": (0, 1), "brake_cmd": (0, 1), "alpha": (0, 1), "soc": (0, 1),
+                   "em1_efficiency": (0, 1), "em2_efficiency": (0, 1), "run_state": (0, 1),
+                   "brake_fallback": (0, 1)}  # fmt: skip
+
+
+def test_min_max_are_the_bit_range_or_the_physical_range() -> None:
     for m in DB.messages:
         for s in m.signals:
             if s.is_signed:
                 lo, hi = -(2 ** (s.length - 1)), 2 ** (s.length - 1) - 1
             else:
                 lo, hi = 0, 2**s.length - 1
+            lo, hi = PHYSICAL_RANGES.get(s.name, (lo * s.scale, hi * s.scale))
             assert s.offset == 0
-            assert s.minimum == pytest.approx(lo * s.scale, abs=1e-9), s.name
-            assert s.maximum == pytest.approx(hi * s.scale, abs=1e-9), s.name
+            assert s.minimum == pytest.approx(lo, abs=1e-9), s.name
+            assert s.maximum == pytest.approx(hi, abs=1e-9), s.name
     assert DB.get_message_by_name("VCU_TorqueCmd").get_signal_by_name(
         "em1_torque_cmd_nm"
     ).maximum == pytest.approx(327.67)

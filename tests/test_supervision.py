@@ -77,7 +77,7 @@ def test_a_long_drop_holds_then_falls_back_then_recovers() -> None:
     statuses = [r[0] for r in res]
     assert FrameStatus.TIMEOUT in statuses[10:20]
     first_timeout = statuses.index(FrameStatus.TIMEOUT)
-    assert first_timeout - 9 == int(p.timeout_cycles)
+    assert first_timeout - 9 == int(p.timeout_cycles) + 1  # within timeout + one period
     # back to VALID after min_ok_state_invalid good periods (the frame after the gap resyncs)
     back = usable.index(True, 20)
     assert back - 20 == p.min_ok_state_invalid - 1
@@ -93,9 +93,9 @@ def test_a_frozen_counter_is_repeated_data_and_ends_in_the_safe_state() -> None:
 
 
 def test_params_are_checked_with_their_names() -> None:
-    with pytest.raises(HilError, match="e2e.max_delta_counter"):
+    with pytest.raises(HilError, match="config e2e.max_delta_counter"):
         E2EParams(max_delta_counter=0)
-    with pytest.raises(HilError, match="e2e.min_ok_state_valid"):
+    with pytest.raises(HilError, match="config e2e.min_ok_state_valid"):
         E2EParams(window_size=2, min_ok_state_valid=3)
 
 

@@ -35,6 +35,7 @@ from hil.can.e2e import (
     frame_crc,
 )
 from hil.can.layout import MessageLayout, SignalLayout
+from hil.can.supervision import E2EParams, E2EState, FrameStatus, MessageSupervisor
 from hil.errors import HilError
 
 __all__ = [
@@ -270,17 +271,33 @@ class Encoder:
 
 @dataclass(slots=True)
 class MessageStats:
-    """Counts of one message at a receiver."""
+    """Counts of one message at a receiver: frames by E2E check status, and periods."""
 
-    accepted: int = 0
+    accepted: int = 0  # OK and OK_SOME_LOST frames (their values are used)
+    some_lost: int = 0  # accepted with a counter jump of 2..max_delta_counter
     crc_errors: int = 0
-    counter_errors: int = 0
-    timeouts: int = 0
+    repeated: int = 0  # same counter as the last valid frame (stale)
+    wrong_sequence: int = 0  # counter jump beyond max_delta_counter
+    wrong_length: int = 0
+    out_of_range: int = 0  # a physical value outside the signal's DBC range
+    timeouts: int = 0  # times the message timed out (no valid frame for timeout_cycles)
+    invalid_periods: int = 0  # periods the E2E state machine said INVALID
+    held_periods: int = 0  # periods without a new valid frame but still usable (held value)
+    unusable_periods: int = 0  # periods the consumer had to take its safe state for it
+
+    @property
+    def counter_errors(self) -> int:
+        """Repeated plus wrong-sequence frames."""
+        return self.repeated + self.wrong_sequence
 
     @property
     def errors(self) -> int:
-        """CRC plus counter errors plus timeouts."""
-        return self.crc_errors + self.counter_errors + self.timeouts
+        """Every rejected frame plus timeouts."""
+        return (self.crc_errors + self.counter_errors + self.wrong_length + self.out_of_range
+                + self.timeouts)  # fmt: skip
+
+    def to_dict(self) -> dict[str, int]:
+        return {k: getattr(self, k) for k in self.__slots__}  # type: ignore[attr-defined]
 
 
 @dataclass(slots=True)
@@ -299,23 +316,25 @@ class ReceiverStats:
     @property
     def total_errors(self) -> int:
         """All E2E errors and timeouts plus unknown-id and wrong-length frames."""
-        return sum(m.errors for m in self.messages.values()) + self.unknown_id + self.wrong_length
+        return sum(m.errors for m in self.messages.values()) + self.unknown_id
 
     def summary(self) -> str:
         """One line: accepted frames, errors by kind, and the messages that had errors."""
         ms = self.messages.values()
         acc = sum(m.accepted for m in ms)
+        lost = sum(m.some_lost for m in ms)
         crc = sum(m.crc_errors for m in ms)
         ctr = sum(m.counter_errors for m in ms)
         tmo = sum(m.timeouts for m in ms)
+        rng = sum(m.out_of_range for m in ms)
         bad = [
             f"{n}({m.crc_errors}/{m.counter_errors}/{m.timeouts})"
             for n, m in self.messages.items()
             if m.errors
         ]
         line = (
-            f"accepted {acc}, crc {crc}, counter {ctr}, timeouts {tmo}, "
-            f"unknown id {self.unknown_id}, wrong length {self.wrong_length}"
+            f"accepted {acc} ({lost} after a loss), crc {crc}, counter {ctr}, timeouts {tmo}, "
+            f"out of range {rng}, unknown id {self.unknown_id}, wrong length {self.wrong_length}"
         )
         if bad:
             line += "; crc/counter/timeouts: " + " ".join(bad)
@@ -325,23 +344,36 @@ class ReceiverStats:
 @dataclass(slots=True)
 class _RxState:
     meta: _MessageMeta
-    timeout_s: float
+    sup: MessageSupervisor
     stats: MessageStats
-    last_ok_s: float | None = None  # time of the last accepted frame
-    last_counter: int | None = None
-    timed_out: bool = False  # a timeout was counted and no frame accepted since
+    ranges: tuple[tuple[str, float, float], ...]  # (signal, min, max) of the payload
     values: dict[str, float] = field(default_factory=dict)
+    timed_out: bool = False  # a timeout was counted and no frame accepted since
+
+    def note_timeout(self, now_s: float) -> bool:
+        """Count a timeout once per outage; True if ``now_s`` is past the timeout."""
+        last = self.sup.last_valid_s
+        if last is None or now_s - last <= self.sup.timeout_s:
+            return False
+        if not self.timed_out:
+            self.timed_out = True
+            self.stats.timeouts += 1
+        return True
+
+    @property
+    def last_ok_s(self) -> float | None:
+        return self.sup.last_valid_s
 
 
 class Receiver:
-    """Decodes and checks frames like opendbc's CAN parser: CRC, alive counter and timeout.
+    """Decodes and supervises frames as AUTOSAR E2E profiles 1/2 do (hil.can.supervision).
 
-    ``messages`` (default: all of the DBC) are the ones listened to. A frame is accepted if its
-    CRC is right and its counter is the previous one + 1 mod 16; the first frame, and the first
-    after a timeout (no accepted frame within ``timeout_cycles`` x GenMsgCycleTime), resync the
-    counter. A frame with a jumping or repeated counter is rejected but becomes the reference
-    for the next one (a repeat of the last counter is rejected even when resyncing, so a stuck
-    sender never comes back); a frame with a bad CRC is rejected and changes nothing.
+    ``messages`` (default: all of the DBC) are the ones listened to. Each frame gets a profile
+    check: CRC, length, the alive counter against the last valid one (OK, OK_SOME_LOST within
+    ``e2e.max_delta_counter``, REPEATED, WRONG_SEQUENCE) and the DBC range of every signal; only
+    OK and OK_SOME_LOST frames update the values. The consumer calls :meth:`tick` once per
+    period; it steps each message's E2E state machine, and :meth:`usable` says whether a
+    message's last valid value may still be used (VALID, held at most ``e2e.hold_periods``).
     """
 
     def __init__(
@@ -349,6 +381,7 @@ class Receiver:
         db: cantools.database.Database | str | Path | None = None,
         messages: Iterable[str] | None = None,
         timeout_cycles: float = DEFAULT_TIMEOUT_CYCLES,
+        e2e: E2EParams | None = None,
     ) -> None:
         if not timeout_cycles > 0:
             raise HilError(f"Receiver timeout_cycles must be > 0, got {timeout_cycles!r}")
@@ -360,14 +393,21 @@ class Receiver:
                 raise HilError(
                     f"Receiver: unknown message {n!r} (expected one of {', '.join(metas)})"
                 )
-        self.timeout_cycles = float(timeout_cycles)
+        self.e2e = e2e if e2e is not None else E2EParams(timeout_cycles=float(timeout_cycles))
+        self.timeout_cycles = self.e2e.timeout_cycles
         self.stats = ReceiverStats()
         self._states: dict[str, _RxState] = {}
         self._by_id: dict[int, _RxState] = {}
         self._known_ids = {m.frame_id for m in metas.values()}
         for n in names:
             meta = metas[n]
-            st = _RxState(meta, self.timeout_cycles * meta.cycle_s, MessageStats())
+            msg = self.db.get_message_by_name(n)
+            ranges = tuple(  # half a resolution of slack: the raw extremes decode inexactly
+                (s.name, float(s.minimum) - s.scale / 2, float(s.maximum) + s.scale / 2)
+                for s in msg.signals
+                if s.minimum is not None and s.maximum is not None
+            )
+            st = _RxState(meta, MessageSupervisor(self.e2e, meta.cycle_s), MessageStats(), ranges)
             self.stats.messages[n] = st.stats
             self._states[n] = st
             self._by_id[meta.frame_id] = st
@@ -394,40 +434,73 @@ class Receiver:
         data = msg.data
         if msg.dlc != FRAME_LENGTH or len(data) != FRAME_LENGTH:
             self.stats.wrong_length += 1
+            st.stats.wrong_length += 1
+            st.sup.frame(now_s, error=FrameStatus.WRONG_LENGTH)
             return None
         if frame_crc(st.meta.crc_seed, data) != data[0]:
             st.stats.crc_errors += 1
-            return None
-        counter = data[1] & COUNTER_MASK
-        last_ok = st.last_ok_s
-        prev = st.last_counter
-        if last_ok is None:
-            resync = True
-        elif now_s - last_ok > st.timeout_s:
-            resync = True
-            if not st.timed_out:  # the gap is noticed here rather than by fresh()
-                st.timed_out = True
-                st.stats.timeouts += 1
-        else:
-            resync = False
-        if counter == prev or not (
-            resync or prev is None or counter == (prev + 1) % COUNTER_MODULO
-        ):
-            st.last_counter = counter
-            st.stats.counter_errors += 1
+            st.sup.frame(now_s, error=FrameStatus.CRC_ERROR)
             return None
         try:
             decoded = st.meta.layout.decode(data)
         except Exception:  # cannot happen for a well-formed DBC; never crash the loop
             st.stats.crc_errors += 1
+            st.sup.frame(now_s, error=FrameStatus.CRC_ERROR)
             return None
-        st.last_counter = counter
-        st.last_ok_s = now_s
-        st.timed_out = False
-        st.stats.accepted += 1
-        st.values = decoded
-        self.values.update(decoded)
-        return st.meta.name
+        for name, lo, hi in st.ranges:
+            v = decoded[name]
+            if not lo <= v <= hi:
+                st.stats.out_of_range += 1
+                st.sup.frame(now_s, error=FrameStatus.OUT_OF_RANGE)
+                return None
+        st.note_timeout(now_s)  # a gap noticed here rather than by a tick
+        status = st.sup.frame(now_s, counter=data[1] & COUNTER_MASK)
+        if status is FrameStatus.OK or status is FrameStatus.OK_SOME_LOST:
+            st.timed_out = False
+            if status is FrameStatus.OK_SOME_LOST:
+                st.stats.some_lost += 1
+            st.stats.accepted += 1
+            st.values = decoded
+            self.values.update(decoded)
+            return st.meta.name
+        if status is FrameStatus.REPEATED:
+            st.stats.repeated += 1
+        else:
+            st.stats.wrong_sequence += 1
+        return None
+
+    def tick(self, now_s: float, names: Iterable[str] | None = None) -> None:
+        """Close the consumer's period at ``now_s`` for ``names`` (default: every message):
+        each message's E2E state machine steps on what arrived since the last tick."""
+        states = self._states.values() if names is None else [self._state(n) for n in names]
+        for st in states:
+            st.sup.tick(now_s)
+            st.note_timeout(now_s)
+            s = st.stats
+            if st.sup.state is E2EState.INVALID:
+                s.invalid_periods += 1
+            if st.sup.state is not E2EState.NODATA:
+                if not st.sup.usable():
+                    s.unusable_periods += 1
+                elif st.sup.periods_since_valid > 0:
+                    s.held_periods += 1
+
+    def usable(self, message_name: str) -> bool:
+        """Whether ``message_name``'s last valid value may be used after the last tick."""
+        return self._state(message_name).sup.usable()
+
+    def held(self, message_name: str) -> bool:
+        """Usable, but on a held value (no new valid frame in the last period)."""
+        sup = self._state(message_name).sup
+        return sup.usable() and sup.periods_since_valid > 0
+
+    def e2e_state(self, message_name: str) -> E2EState:
+        """The message's E2E state machine state."""
+        return self._state(message_name).sup.state
+
+    def period_status(self, message_name: str) -> FrameStatus:
+        """The status of the message's last closed period."""
+        return self._state(message_name).sup.last_status
 
     def _state(self, message_name: str) -> _RxState:
         st = self._states.get(message_name)
@@ -442,12 +515,7 @@ class Receiver:
         st = self._state(message_name)
         if st.last_ok_s is None:
             return False
-        if now_s - st.last_ok_s <= st.timeout_s:
-            return True
-        if not st.timed_out:
-            st.timed_out = True
-            st.stats.timeouts += 1
-        return False
+        return not st.note_timeout(now_s)
 
     def all_fresh(self, names: Iterable[str], now_s: float) -> bool:
         """True if every message in ``names`` is fresh (each stale one counts its timeout)."""

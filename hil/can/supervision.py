@@ -57,8 +57,9 @@ class FrameStatus(IntEnum):
     WRONG_SEQUENCE = 3
     CRC_ERROR = 4
     WRONG_LENGTH = 5
-    NO_NEW_DATA = 6
-    TIMEOUT = 7
+    OUT_OF_RANGE = 6  # a signal outside its DBC range (a plausibility check, CRC right)
+    NO_NEW_DATA = 7
+    TIMEOUT = 8
 
     @property
     def is_ok(self) -> bool:
@@ -102,22 +103,22 @@ class E2EParams:
     def __post_init__(self) -> None:
         if not 1 <= self.max_delta_counter < COUNTER_MODULO:
             raise HilError(
-                f"e2e.max_delta_counter = {self.max_delta_counter}: expected 1..{COUNTER_MODULO - 1}"
+                f"config e2e.max_delta_counter = {self.max_delta_counter}: expected 1..{COUNTER_MODULO - 1}"
             )
         if self.window_size < 1:
-            raise HilError(f"e2e.window_size = {self.window_size}: expected >= 1")
+            raise HilError(f"config e2e.window_size = {self.window_size}: expected >= 1")
         for name in ("min_ok_state_init", "min_ok_state_valid", "min_ok_state_invalid"):
             v = getattr(self, name)
             if not 1 <= v <= self.window_size:
-                raise HilError(f"e2e.{name} = {v}: expected 1..window_size ({self.window_size})")
+                raise HilError(f"config e2e.{name} = {v}: expected 1..window_size ({self.window_size})")
         for name in ("max_error_state_init", "max_error_state_valid", "max_error_state_invalid"):
             v = getattr(self, name)
             if not 0 <= v <= self.window_size:
-                raise HilError(f"e2e.{name} = {v}: expected 0..window_size ({self.window_size})")
+                raise HilError(f"config e2e.{name} = {v}: expected 0..window_size ({self.window_size})")
         if self.hold_periods < 0:
-            raise HilError(f"e2e.hold_periods = {self.hold_periods}: expected >= 0")
+            raise HilError(f"config e2e.hold_periods = {self.hold_periods}: expected >= 0")
         if not self.timeout_cycles > 0:
-            raise HilError(f"e2e.timeout_cycles = {self.timeout_cycles}: expected > 0")
+            raise HilError(f"config e2e.timeout_cycles = {self.timeout_cycles}: expected > 0")
 
 
 def check_counter(counter: int, last_valid: int | None, max_delta_counter: int) -> FrameStatus:
@@ -162,12 +163,12 @@ class MessageSupervisor:
 
     def _timed_out(self, now_s: float) -> bool:
         last = self.last_valid_s
-        return last is not None and now_s - last >= self.timeout_s - 1e-9
+        return last is not None and now_s - last > self.timeout_s + 1e-9
 
     def frame(self, now_s: float, counter: int | None = None,
               error: FrameStatus | None = None) -> FrameStatus:  # fmt: skip
         """Check one frame received at ``now_s``: ``counter`` for a frame whose CRC is right,
-        else ``error`` (CRC_ERROR, WRONG_LENGTH). Returns its status; valid frames become the
+        else ``error`` (CRC_ERROR, WRONG_LENGTH, OUT_OF_RANGE). Returns its status; valid frames become the
         reference and the last valid value."""
         if error is not None:
             status = error
@@ -247,8 +248,9 @@ _SEVERITY = {
     FrameStatus.NO_NEW_DATA: 3,
     FrameStatus.WRONG_SEQUENCE: 4,
     FrameStatus.WRONG_LENGTH: 5,
-    FrameStatus.CRC_ERROR: 6,
-    FrameStatus.TIMEOUT: 7,
+    FrameStatus.OUT_OF_RANGE: 6,
+    FrameStatus.CRC_ERROR: 7,
+    FrameStatus.TIMEOUT: 8,
 }
 
 
