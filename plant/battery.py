@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from plant.motor_map import interp1
+from calib.interp import interp1
 
 
 @dataclass(frozen=True)

@@ -9,13 +9,13 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from plant.motor_map import _segment, bilinear
+from calib.interp import bilinear, segment
 
 
 @numba.njit(cache=True)
 def speed_row(sa, tab, n):  # pragma: no cover - compiled
     """The map's efficiencies over its torque axis at speed n (bilinear = rows, then torque)."""
-    i, f = _segment(sa, n)
+    i, f = segment(sa, n)
     return tab[i] + f * (tab[i + 1] - tab[i])
 
 
@@ -28,10 +28,10 @@ def fitness_rows(ta, row1, row2, n1, n2, td, alpha):  # pragma: no cover - compi
     w2 = max(n2, 1.0)
     p = 0.0
     if t2 > 0.0:
-        j, f = _segment(ta, t2)
+        j, f = segment(ta, t2)
         p += t2 * w2 / (row2[j] + f * (row2[j + 1] - row2[j]))
     if t1 > 0.0:
-        j, f = _segment(ta, t1)
+        j, f = segment(ta, t1)
         p += t1 * w1 / (row1[j] + f * (row1[j + 1] - row1[j]))
     if p <= 0.0:
         return 0.0

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from plant.motor_map import EfficiencyMap, TorqueEnvelope
+from calib.maps import EfficiencyMap, TorqueEnvelope
 from vcu_sim import split_kernels as k
 from vcu_sim.interface import STRATEGIES
 

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from calib.maps import EfficiencyMap
 from hil.errors import HilError
 from plant.cycle import Cycle
-from plant.motor_map import EfficiencyMap
 
 DATA_DIR = Path(str(files("hil") / "data"))
 
