@@ -3,21 +3,24 @@
 ``Plant.sense`` gives what the plant's nodes report for step k (the driver robot acts first);
 ``Plant.step`` applies the VCU's commands for the step and advances the state by ``dt_s``.
 Both are pure: the state is an immutable value passed in and returned.
+
+The plant links against no VCU: it publishes a ``NodeReport`` and takes any ``VcuCommand``
+(an object with the four command fields), both named as the DBC signals that carry them.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, Protocol
 
 import numpy as np
 
+from calib.maps import RPM_TO_RAD_S
 from plant.battery import Battery, BatteryParams
 from plant.brakes import BrakeParams, fallback_hydraulic
 from plant.driver import DriverCommand, DriverParams, DriverState, driver_step
-from plant.motor_map import RPM_TO_RAD_S, MotorModel
+from plant.motor_map import MotorModel
 from plant.vehicle import KMH_PER_MPS, VehicleParams, dynamics_step
-from vcu_sim.interface import VcuInputs, VcuOutputs
 
 Powertrain = Literal["dual", "single"]
 
@@ -50,12 +53,47 @@ class PlantState:
 
 
 @dataclass(slots=True)
+class NodeReport:
+    """What the driver robot, MCUs and BMS publish at the start of a step; each field is named
+    as the DBC signal that carries it (the names the VCU reads them by)."""
+
+    accel_pedal: float  # 0..1, driver robot acceleration pedal
+    brake_cmd: float  # 0..1, driver robot brake command
+    vehicle_speed_kmh: float
+    em1_speed_rpm: float  # rear motor
+    em2_speed_rpm: float  # front motor
+    em1_max_drive_torque_nm: float  # available at present speed, >= 0
+    em2_max_drive_torque_nm: float
+    em1_max_regen_torque_nm: float  # magnitude, >= 0
+    em2_max_regen_torque_nm: float
+    soc: float  # 0..1
+    pack_voltage_v: float
+    pack_current_a: float  # > 0 discharging
+    max_discharge_current_a: float
+    max_charge_current_a: float
+
+
+class VcuCommand(Protocol):
+    """What the MCUs and the brake controller take from the VCU's frames (VCU_TorqueCmd,
+    VCU_BrakeCmd): any object with these fields, e.g. the VCU's own outputs."""
+
+    @property
+    def em1_torque_cmd_nm(self) -> float: ...  # signed, < 0 regenerating
+    @property
+    def em2_torque_cmd_nm(self) -> float: ...
+    @property
+    def hyd_brake_front_nm(self) -> float: ...  # friction brake request at the front wheels
+    @property
+    def hyd_brake_rear_nm(self) -> float: ...
+
+
+@dataclass(slots=True)
 class Sensed:
     """What the plant's nodes report at the start of step k, and the driver's command."""
 
     driver: DriverCommand
     driver_state: DriverState
-    inputs: VcuInputs
+    report: NodeReport
     speed_desired_kmh: float  # target at the end of the step
 
 
@@ -156,7 +194,7 @@ class Plant:
             p.dt_s,
         )
         i_dis, i_chg = self.battery.current_limits_a(s.soc)
-        inputs = VcuInputs(
+        report = NodeReport(
             accel_pedal=cmd.accel_pedal,
             brake_cmd=cmd.brake_cmd,
             vehicle_speed_kmh=s.speed_mps * KMH_PER_MPS,
@@ -172,11 +210,11 @@ class Plant:
             max_discharge_current_a=i_dis,
             max_charge_current_a=i_chg,
         )
-        return Sensed(cmd, dstate, inputs, vd_next)
+        return Sensed(cmd, dstate, report, vd_next)
 
     # -- stepping -----------------------------------------------------------------------------
     def step(
-        self, s: PlantState, sensed: Sensed, cmd: VcuOutputs | None
+        self, s: PlantState, sensed: Sensed, cmd: VcuCommand | None
     ) -> tuple[PlantState, StepRecord]:
         """Apply the VCU's commands (``None``: invalid or missing, the safe state) for one step.
 
@@ -187,7 +225,7 @@ class Plant:
         """
         p = self.p
         veh = p.vehicle
-        inp = sensed.inputs
+        inp = sensed.report
         fallback = cmd is None
         if fallback:
             t1 = t2 = 0.0

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("hil", "plant", "vcu_sim", "dbc")
+PACKAGES = ("hil", "plant", "vcu_sim", "calib", "dbc")
 
 
 def _lint_imports(cwd: Path, pythonpath: Path | None = None) -> subprocess.CompletedProcess[str]:
@@ -39,21 +39,24 @@ def _copy(tmp_path: Path) -> Path:
 
 
 @pytest.mark.parametrize(
-    ("module", "line", "contract"),
+    ("module", "line", "contract", "n_broken"),
     [
-        ("plant/battery.py", "import hil.sim.config", "plant and vcu_sim import nothing"),
-        ("hil/can/bus.py", "import hil.rig.nodes", "import downwards only"),
-        ("hil/rig/runner.py", "import hil.commands._common", "import downwards only"),
+        ("plant/battery.py", "import hil.errors", "plant and vcu_sim import nothing", 1),
+        ("plant/battery.py", "import vcu_sim.vcu", "plant and vcu_sim are independent", 1),
+        # vcu_sim imports calib, so calib importing plant also links vcu_sim to plant
+        ("calib/maps.py", "import plant.vehicle", "calib imports neither plant nor vcu_sim", 2),
+        ("hil/can/bus.py", "import hil.rig.nodes", "import downwards only", 1),
+        ("hil/rig/runner.py", "import hil.commands._common", "import downwards only", 1),
     ],
 )
 def test_a_forbidden_import_breaks_a_contract(tmp_path: Path, module: str, line: str,
-                                              contract: str) -> None:  # fmt: skip
+                                              contract: str, n_broken: int) -> None:  # fmt: skip
     root = _copy(tmp_path)
     path = root / module
     path.write_text(path.read_text() + f"\n{line}  # added by the test\n")
     r = _lint_imports(root, pythonpath=root)
     assert r.returncode != 0, r.stdout
-    assert "1 broken" in r.stdout
+    assert f"{n_broken} broken" in r.stdout
     broken = [ln for ln in r.stdout.splitlines() if ln.endswith("BROKEN")]
     assert broken and contract in " ".join(r.stdout.split()), r.stdout
     assert module.removesuffix(".py").replace("/", ".") in r.stdout

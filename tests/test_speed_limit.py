@@ -11,10 +11,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from calib.maps import TorqueEnvelope
 from hil.sim.config import load_config
 from hil.sim.offline import SimResult, build_plant, build_vcu, simulate
 from plant.model import PlantState
-from plant.motor_map import TorqueEnvelope
 from plant.vehicle import KMH_PER_MPS
 from tests.sims import run
 from vcu_sim.interface import STRATEGIES, Mode, VcuInputs, VcuOutputs
@@ -89,7 +89,7 @@ def test_plant_reports_and_delivers_no_torque_at_max_speed(powertrain: str) -> N
     plant = build_plant(cfg)
     for n in (N_MAX + 1e-6, 8000.0):  # (7500 rpm itself rounds either way through m/s)
         s = _state_at_rpm(cfg, n)
-        inp = plant.sense(s).inputs
+        inp = plant.sense(s).report
         assert inp.em1_speed_rpm == pytest.approx(n)
         assert (inp.em1_max_drive_torque_nm, inp.em1_max_regen_torque_nm) == (0.0, 0.0)
         assert (inp.em2_max_drive_torque_nm, inp.em2_max_regen_torque_nm) == (0.0, 0.0)
@@ -102,9 +102,9 @@ def test_plant_reports_and_delivers_no_torque_at_max_speed(powertrain: str) -> N
     # speed reaches the maximum delivers none (the MCUs' speed limiter).
     s = _state_at_rpm(cfg, N_MAX - 0.05)
     sensed = plant.sense(s)
-    assert sensed.inputs.em1_max_drive_torque_nm > 0.0
+    assert sensed.report.em1_max_drive_torque_nm > 0.0
     big = VcuOutputs(int(Mode.ELECTRIC), 1e4, 1e4, 0.0, 0.0, 0.5, 0.0, 0.0)
-    sensed.inputs.em1_max_drive_torque_nm = sensed.inputs.em2_max_drive_torque_nm = 1e4
+    sensed.report.em1_max_drive_torque_nm = sensed.report.em2_max_drive_torque_nm = 1e4
     _, rec = plant.step(s, sensed, big)
     assert rec.em1_speed_rpm < N_MAX
     assert (rec.em1_torque_nm, rec.em2_torque_nm) == (0.0, 0.0)

@@ -10,18 +10,34 @@ import math
 from dataclasses import dataclass, replace
 from typing import Literal
 
-from plant.brakes import BrakeParams
-from plant.vehicle import VehicleParams
+from calib.maps import EfficiencyMap, TorqueEnvelope
 from vcu_sim.interface import Mode, VcuInputs, VcuOutputs
 from vcu_sim.strategies import SplitStrategy
 
 
 @dataclass(frozen=True)
-class VcuParams:
-    """Calibration of the VCU: limits of the mode logic, the vehicle it runs on, the brakes."""
+class VcuCalibration:
+    """What the VCU knows of the vehicle it runs on, held as its own data (it links against no
+    plant): the gearing and wheels it converts torques with, its brake calibration, and the
+    motor map and envelope its torque split optimises over (the same motor on both axles)."""
 
-    vehicle: VehicleParams
-    brakes: BrakeParams
+    wheel_radius_m: float
+    final_drive_ratio: float  # motor turns per wheel turn, both axles
+    transmission_efficiency: float  # reducer, either direction of power flow
+    effective_mass_kg: float  # mass with rotating inertia: deceleration from a braking torque
+    brake_front_share: float  # beta: the front axle's share of the braking torque
+    max_brake_torque_nm: float  # G_brk: wheel braking torque at full brake command
+    regen_min_speed_kmh: float  # below this, hydraulic only
+    hydraulic_only_decel_mps2: float  # above this demanded deceleration, hydraulic only
+    efficiency_map: EfficiencyMap
+    envelope: TorqueEnvelope  # one motor's; its max_speed_rpm holds for both motors
+
+
+@dataclass(frozen=True)
+class VcuParams:
+    """Settings of the VCU: its calibration of the vehicle and the limits of the mode logic."""
+
+    calibration: VcuCalibration
     soc_low: float = 0.1  # SOC_l: no electric drive at or below
     soc_high: float = 0.95  # SOC_h: no regeneration at or above
     soc_hysteresis: float = 0.01
@@ -29,7 +45,11 @@ class VcuParams:
     powertrain: Literal["dual", "single"] = "dual"
     single_axle: Literal["rear", "front"] = "rear"
     standstill_kmh: float = 0.1
-    motor_max_speed_rpm: float = math.inf  # both motors: no drive or regen torque at or above
+
+    @property
+    def motor_max_speed_rpm(self) -> float:
+        """Both motors: no drive or regen torque at or above this speed (rpm)."""
+        return self.calibration.envelope.max_speed_rpm
 
 
 class Vcu:
@@ -39,8 +59,8 @@ class Vcu:
         self.p = params
         self.strategy = strategy
         self._regen_inhibit = False
-        v = params.vehicle
-        self._wheel_per_motor = v.final_drive_ratio / v.transmission_efficiency  # regen: T_w/T_m
+        c = params.calibration
+        self._wheel_per_motor = c.final_drive_ratio / c.transmission_efficiency  # regen: T_w/T_m
         self._rad_s_per_rpm = math.pi / 30.0
 
     # -- inputs -------------------------------------------------------------------------------
@@ -73,7 +93,7 @@ class Vcu:
 
     def brake_demand_nm(self, inp: VcuInputs) -> float:
         """Wheel braking torque demanded: brake command x G_brk."""
-        return max(0.0, min(1.0, inp.brake_cmd)) * self.p.brakes.max_brake_torque_nm
+        return max(0.0, min(1.0, inp.brake_cmd)) * self.p.calibration.max_brake_torque_nm
 
     # -- decision layer -----------------------------------------------------------------------
     def decide(self, inp: VcuInputs, td: float, tb: float) -> Mode:
@@ -84,13 +104,13 @@ class Vcu:
         elif inp.soc < p.soc_high - p.soc_hysteresis:
             self._regen_inhibit = False
         if tb > 0.0:
-            v = p.vehicle
-            decel = tb / v.wheel_radius_m / v.effective_mass_kg
+            c = p.calibration
+            decel = tb / c.wheel_radius_m / c.effective_mass_kg
             if (
                 p.regen_enabled
                 and not self._regen_inhibit
-                and inp.vehicle_speed_kmh > p.brakes.regen_min_speed_kmh
-                and decel <= p.brakes.hydraulic_only_decel_mps2
+                and inp.vehicle_speed_kmh > c.regen_min_speed_kmh
+                and decel <= c.hydraulic_only_decel_mps2
             ):
                 return Mode.REGEN_BRAKE
             return Mode.HYDRAULIC_BRAKE
@@ -128,7 +148,7 @@ class Vcu:
             t1, t2, hf, hr = self.regen_split(inp, tb)
             return VcuOutputs(int(mode), t1, t2, hf, hr, 0.0, 0.0, tb)
         if mode == Mode.HYDRAULIC_BRAKE:
-            front = self.p.brakes.front_share * tb
+            front = self.p.calibration.brake_front_share * tb
             return VcuOutputs(int(mode), 0.0, 0.0, front, tb - front, 0.0, 0.0, tb)
         return VcuOutputs(int(mode), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
@@ -138,7 +158,7 @@ class Vcu:
         the rest of each axle's share is hydraulic. Returns (T_EM1, T_EM2, hyd front, hyd rear).
         """
         p = self.p
-        front = p.brakes.front_share * tb
+        front = p.calibration.brake_front_share * tb
         rear = tb - front
         g = self._wheel_per_motor  # wheel torque per motor torque when regenerating
         if p.powertrain == "single":

@@ -24,7 +24,7 @@ from hil.can.bus import CLOCKS
 from hil.can.codec import Encoder, Receiver, fill_dataclass, load_dbc
 from hil.sim.config import RunConfig
 from hil.sim.offline import build_plant, build_vcu, records_to_trace, summarize
-from plant.model import StepRecord
+from plant.model import NodeReport, StepRecord
 from vcu_sim.interface import Mode, VcuInputs, VcuOutputs
 from vcu_sim.strategies import warm_up
 
@@ -149,7 +149,7 @@ class PlantNode:
 
     # frames -----------------------------------------------------------------------------
     def _values(self, k: int, sensed, state, last: StepRecord | None) -> dict[str, float]:
-        v: dict[str, float] = {f: getattr(sensed.inputs, f) for f in VcuInputs.__dataclass_fields__}
+        v: dict[str, float] = {f: getattr(sensed.report, f) for f in NodeReport.__dataclass_fields__}
         v.update(
             run_state=RUN,
             step_counter=k,

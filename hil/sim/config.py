@@ -1,7 +1,8 @@
 """One configuration per vehicle (TOML), overridable from the CLI, built into the model dataclasses.
 
 The TOML file is the single place where every parameter is written; this module only reads it,
-checks ranges, and builds ``PlantParams``, ``VcuParams`` and ``StrategyParams`` from it.
+checks ranges, and builds ``PlantParams``, ``VcuParams`` and ``StrategyParams`` from it. The
+VCU's calibration (``VcuCalibration``) is built from the same values the plant is built from.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from plant.model import PlantParams
 from plant.motor_map import MotorModel, etg029_like
 from plant.vehicle import VehicleParams
 from vcu_sim.strategies import STRATEGIES, PsoParams, StrategyParams, SwarmParams
-from vcu_sim.vcu import VcuParams
+from vcu_sim.vcu import VcuCalibration, VcuParams
 
 DEFAULT_CONFIG = DATA_DIR / "vehicles" / "paper_dual_ev.toml"
 
@@ -247,8 +248,8 @@ def build_config(
     regen = vs.get("regen", True)
     if not isinstance(regen, bool):
         raise HilError(f"config vcu.regen: expected true or false, got {regen!r}")
-    vcu = VcuParams(vehicle, brakes, soc_low, soc_high, _num(vs, "vcu", "soc_hysteresis", 0.0, 0.5),
-                    regen, ptype, axle)  # fmt: skip
+    vcu = VcuParams(vcu_calibration(vehicle, brakes, motor), soc_low, soc_high,
+                    _num(vs, "vcu", "soc_hysteresis", 0.0, 0.5), regen, ptype, axle)  # fmt: skip
 
     st = _section(raw, "strategy")
     name = st.get("name", "anlpso")
@@ -283,6 +284,25 @@ def build_config(
         )
     return RunConfig(raw, source, plant, vcu, strategy, soc0, str(cyc.get("name", "nedc")),
                      cap_v, method, dict(overrides or {}))  # fmt: skip
+
+
+def vcu_calibration(
+    vehicle: VehicleParams, brakes: BrakeParams, motor: MotorModel
+) -> VcuCalibration:
+    """The VCU's own copy of the vehicle's numbers (from the same TOML values as the plant):
+    gearing, wheel, effective mass, brake calibration, and the motor map and envelope."""
+    return VcuCalibration(
+        wheel_radius_m=vehicle.wheel_radius_m,
+        final_drive_ratio=vehicle.final_drive_ratio,
+        transmission_efficiency=vehicle.transmission_efficiency,
+        effective_mass_kg=vehicle.effective_mass_kg,
+        brake_front_share=brakes.front_share,
+        max_brake_torque_nm=brakes.max_brake_torque_nm,
+        regen_min_speed_kmh=brakes.regen_min_speed_kmh,
+        hydraulic_only_decel_mps2=brakes.hydraulic_only_decel_mps2,
+        efficiency_map=motor.efficiency_map,
+        envelope=motor.envelope,
+    )
 
 
 def _veh_range(name: str) -> tuple:

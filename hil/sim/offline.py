@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import operator
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, fields, replace
@@ -12,9 +13,9 @@ import pandas as pd
 
 from hil.sim.config import RunConfig
 from plant.cycle import Cycle
-from plant.model import Plant, PlantState, Sensed, StepRecord
+from plant.model import NodeReport, Plant, PlantState, Sensed, StepRecord
 from plant.vehicle import KMH_PER_MPS
-from vcu_sim.interface import Mode, VcuOutputs
+from vcu_sim.interface import Mode, VcuInputs, VcuOutputs
 from vcu_sim.strategies import SplitStrategy, make_strategy
 from vcu_sim.vcu import Vcu
 
@@ -27,6 +28,17 @@ TRACE_COLUMNS = (
     "battery_voltage_v", "soc", "vcu_compute_us",
 )  # fmt: skip
 _W_FIELDS = {f.name for f in fields(StepRecord) if f.name.endswith("_w")}
+#: What the VCU acquires from the plant's nodes: the VcuInputs fields before the harness's own
+#: ``inputs_valid`` (the DBC signal names), read from the plant's report by name.
+_VCU_INPUT_NAMES = [f.name for f in fields(VcuInputs)]
+_REPORTED = tuple(_VCU_INPUT_NAMES[: _VCU_INPUT_NAMES.index("inputs_valid")])
+_read_report = operator.attrgetter(*_REPORTED)
+
+
+def vcu_inputs(report: NodeReport) -> VcuInputs:
+    """The VCU's inputs from the plant's report, each field read by its name (valid: there is
+    no bus in between). Positional, in VcuInputs' order: a keyword dict costs 2 us a step."""
+    return VcuInputs(*_read_report(report))
 
 
 @dataclass
@@ -40,12 +52,9 @@ class SimResult:
 def build_vcu(cfg: RunConfig, strategy: SplitStrategy | None = None) -> Vcu:
     """The VCU of a configuration with its strategy (or the one given)."""
     if strategy is None:
-        strategy = make_strategy(
-            cfg.strategy, cfg.plant.motor.efficiency_map, cfg.plant.motor.envelope
-        )
-    # The VCU keeps the motors' maximum speed itself, not only through the MCUs' reports.
-    params = replace(cfg.vcu, motor_max_speed_rpm=cfg.plant.motor.envelope.max_speed_rpm)
-    return Vcu(params, strategy)
+        cal = cfg.vcu.calibration
+        strategy = make_strategy(cfg.strategy, cal.efficiency_map, cal.envelope)
+    return Vcu(cfg.vcu, strategy)
 
 
 def build_plant(cfg: RunConfig, cycle: Cycle | None = None) -> Plant:
@@ -112,7 +121,9 @@ def simulate(
         bar = tqdm(total=plant.n_steps, delay=1.0, unit="step", leave=False)
     for _k in steps:
         sensed: Sensed = plant.sense(state)
-        inp = sensed.inputs if q is None else q.inputs(sensed.inputs)
+        inp = vcu_inputs(sensed.report)
+        if q is not None:
+            inp = q.inputs(inp)
         t0 = clock()
         out = vcu.step(inp)
         compute_ns.append(clock() - t0)
