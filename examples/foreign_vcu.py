@@ -6,9 +6,10 @@ that brings its own VCU can start from it. It does what the project's builtin ``
 with regeneration off: the driver's demand T_d = pedal x (sum of the drive limits the MCUs
 report), within the BMS discharge power, split 50/50 between EM1 (rear) and EM2 (front) where
 both limits allow it; braking is all hydraulic, 65 % front. It protects its outputs (alive
-counters, CRC-8 SAE J1850 over the data id) and checks its inputs (CRC, counter, timeout): with
-stale or corrupt inputs it sends the safe state (mode 15, zero torque) and the plant's brake
-controller takes over.
+counters, CRC-8 SAE J1850 over the data id) and supervises its inputs as the contract says
+(AUTOSAR E2E profile check and state machine: CRC, counter, range, hold of the last valid value
+for 3 periods): when an input is not usable it sends the safe state (mode 15, zero torque) and
+the plant's brake controller takes over.
 
     python examples/foreign_vcu.py --bus socketcan:vcan0            # lock-step (default)
     python examples/foreign_vcu.py --bus virtual:hil --clock realtime
@@ -28,6 +29,7 @@ import sys
 import threading
 import time
 import tomllib
+from collections import deque
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,14 +44,13 @@ EXIT_OK, EXIT_USAGE, EXIT_PEER_LOST, EXIT_STOPPED = 0, 2, 3, 130
 
 SYNC = "DYNO_Sync"
 RUN, END = 0, 1
-#: Plant messages whose values the VCU needs; all must be fresh and valid, else safe state.
+#: Plant messages whose values the VCU needs; all must be usable, else safe state.
 INPUT_MESSAGES = ("DYNO_Driver", "MCU1_Status", "MCU1_Limits", "MCU2_Status", "MCU2_Limits",
                   "BMS_Status", "BMS_Limits")  # fmt: skip
 #: Everything the VCU listens to.
 LISTEN = (*INPUT_MESSAGES, "DYNO_Road", "BRK_Status", SYNC)
 #: The VCU's answer to one step, in this order.
 OUTPUT_MESSAGES = ("VCU_TorqueCmd", "VCU_BrakeCmd", "VCU_Status", "VCU_Demand")
-TIMEOUT_CYCLES = 5  # a message is stale when no valid frame came for 5 cycle times
 COUNTER_MODULO = 16
 STEP_MODULO = 1 << 16
 
@@ -123,40 +124,103 @@ class Sender:
         return can.Message(arbitration_id=msg.frame_id, data=data, is_extended_id=False, dlc=8)
 
 
+# Per-frame check results (AUTOSAR E2E profile 1/2 statuses), in the order of their severity
+# where NO_NEW_DATA sits between REPEATED and WRONG_SEQUENCE (see _SEVERITY).
+OK, OK_SOME_LOST, REPEATED, WRONG_SEQUENCE, CRC_ERROR, WRONG_LENGTH, OUT_OF_RANGE = range(7)
+NO_NEW_DATA, TIMEOUT = 7, 8
+_SEVERITY = (0, 1, 2, 4, 7, 5, 6, 3, 8)  # by status
+# E2E state machine states
+NODATA, INIT, VALID, INVALID = range(4)
+
+
+@dataclass(frozen=True)
+class E2eParams:
+    """Receiver supervision: the contract's values (the vehicle TOML's [e2e] table)."""
+
+    max_delta_counter: int = 2  # a counter jump of 2 (one lost frame) is still accepted
+    window_size: int = 4  # periods the state machine looks back over
+    min_ok_state_init: int = 1
+    max_error_state_init: int = 1
+    min_ok_state_valid: int = 1
+    max_error_state_valid: int = 3
+    min_ok_state_invalid: int = 3
+    max_error_state_invalid: int = 1
+    hold_periods: int = 3  # the last valid value is used at most this many periods
+    timeout_cycles: float = 5.0  # no valid frame for this many cycle times: resync
+
+
 @dataclass
 class _Rx:
+    """The E2E supervision of one message."""
+
     message: cantools.database.Message
     timeout_s: float
-    last_ok_s: float | None = None
-    last_counter: int | None = None
+    ranges: tuple[tuple[str, float, float], ...]
+    state: int = NODATA
+    ref_counter: int | None = None  # counter reference (last frame with a good CRC, not REPEATED)
+    last_valid_s: float | None = None
+    pending: int | None = None  # worst status of the frames since the last tick
+    pending_ok: bool = False  # a valid frame since the last tick
+    periods_since_valid: int = 0
+    window: deque[int] = field(default_factory=deque)
     values: dict[str, float] = field(default_factory=dict)
+
+    def timed_out(self, now_s: float) -> bool:
+        last = self.last_valid_s
+        return last is not None and now_s - last > self.timeout_s + 1e-9
+
+    def note(self, status: int) -> None:
+        if self.pending is None or _SEVERITY[status] > _SEVERITY[self.pending]:
+            self.pending = status
 
 
 @dataclass
 class RxCounts:
-    """What the receiver accepted and refused."""
+    """What the receiver accepted and refused, by reason."""
 
     accepted: int = 0
+    some_lost: int = 0  # accepted after a counter jump within max_delta_counter
     crc_errors: int = 0
-    counter_errors: int = 0
+    repeated: int = 0
+    wrong_sequence: int = 0
     wrong_length: int = 0
+    out_of_range: int = 0
     ignored: int = 0  # ids this VCU does not listen to (its own frames on a looped-back bus too)
+
+    @property
+    def errors(self) -> int:
+        """Refused frames (ignored ids not counted)."""
+        return (self.crc_errors + self.repeated + self.wrong_sequence + self.wrong_length
+                + self.out_of_range)  # fmt: skip
 
 
 class Receiver:
-    """Checks each frame: DLC 8, CRC, alive counter; tracks freshness per message.
+    """Checks each frame as AUTOSAR E2E profiles 1/2 do, and supervises each message.
 
-    Counter rule: the first frame of a message, and the first after a timeout, resynchronise;
-    otherwise the counter must be the previous one + 1 mod 16. A repeated counter is always
-    refused; a jumping one is refused but becomes the reference. A bad CRC changes nothing.
+    Per frame: DLC 8, CRC, every signal inside its DBC range (half a resolution of slack), then
+    the alive counter against the reference: +1 OK; +2..max_delta_counter OK_SOME_LOST (frames
+    lost, this one accepted); +0 REPEATED (refused, keeps the reference); more WRONG_SEQUENCE
+    (refused, becomes the reference). The first frame, and the first after a timeout, are OK
+    (a repeat of the reference excepted). Only OK and OK_SOME_LOST frames update the values.
+
+    Per period (:meth:`tick`, once per VCU task): each message's state machine steps over the
+    statuses of the last window_size periods, and :meth:`usable` says whether its last valid
+    value may still be used (VALID, and at most hold_periods periods old).
     """
 
-    def __init__(self, db: cantools.database.Database, names: Iterable[str]) -> None:
+    def __init__(self, db: cantools.database.Database, names: Iterable[str],
+                 params: E2eParams | None = None) -> None:  # fmt: skip
+        self.p = params or E2eParams()
         self._by_id: dict[int, _Rx] = {}
         self._by_name: dict[str, _Rx] = {}
         for n in names:
             m = db.get_message_by_name(n)
-            st = _Rx(m, TIMEOUT_CYCLES * m.cycle_time / 1000.0)
+            ranges = tuple(
+                (s.name, float(s.minimum) - s.scale / 2, float(s.maximum) + s.scale / 2)
+                for s in m.signals
+                if s.minimum is not None and s.maximum is not None
+            )
+            st = _Rx(m, self.p.timeout_cycles * m.cycle_time / 1000.0, ranges)
             self._by_id[m.frame_id] = st
             self._by_name[n] = st
         self.counts = RxCounts()
@@ -168,33 +232,103 @@ class Receiver:
     def feed(self, msg: can.Message, now_s: float) -> str | None:
         """The message name if ``msg`` is accepted at time ``now_s``, else None."""
         st = self._by_id.get(msg.arbitration_id)
+        c = self.counts
         if st is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
-            self.counts.ignored += 1
+            c.ignored += 1
             return None
         data = bytes(msg.data)
         if msg.dlc != 8 or len(data) != 8:
-            self.counts.wrong_length += 1
+            c.wrong_length += 1
+            st.note(WRONG_LENGTH)
             return None
         if e2e_crc(msg.arbitration_id, data) != data[0]:
-            self.counts.crc_errors += 1
+            c.crc_errors += 1
+            st.note(CRC_ERROR)
+            return None
+        values = st.message.decode(data, decode_choices=False, scaling=True)
+        if any(not lo <= values[name] <= hi for name, lo, hi in st.ranges):
+            c.out_of_range += 1
+            st.note(OUT_OF_RANGE)
             return None
         counter = data[1] & 0x0F
-        resync = st.last_ok_s is None or now_s - st.last_ok_s > st.timeout_s
-        prev = st.last_counter
-        if counter == prev or not (resync or prev is None or counter == (prev + 1) % 16):
-            st.last_counter = counter
-            self.counts.counter_errors += 1
+        ref = st.ref_counter
+        if st.timed_out(now_s):  # resync, unless the sender is stuck on its counter
+            status = REPEATED if counter == ref else OK
+        elif ref is None:
+            status = OK
+        else:
+            delta = (counter - ref) % COUNTER_MODULO
+            if delta == 0:
+                status = REPEATED
+            elif delta == 1:
+                status = OK
+            elif delta <= self.p.max_delta_counter:
+                status = OK_SOME_LOST
+            else:
+                status = WRONG_SEQUENCE
+        if status != REPEATED:
+            st.ref_counter = counter
+        st.note(status)
+        if status == REPEATED:
+            c.repeated += 1
             return None
-        st.last_counter = counter
-        st.last_ok_s = now_s
-        st.values = st.message.decode(data, decode_choices=False, scaling=True)
-        self.counts.accepted += 1
+        if status == WRONG_SEQUENCE:
+            c.wrong_sequence += 1
+            return None
+        c.accepted += 1
+        c.some_lost += status == OK_SOME_LOST
+        st.last_valid_s = now_s
+        st.pending_ok = True
+        if st.state == NODATA:
+            st.state = INIT
+        st.values = values
         return st.message.name
 
-    def fresh(self, name: str, now_s: float) -> bool:
-        """True if a valid ``name`` frame was accepted within its timeout before ``now_s``."""
+    def tick(self, now_s: float, names: Iterable[str]) -> None:
+        """Close one period at ``now_s`` for ``names``: their state machines step."""
+        p = self.p
+        for n in names:
+            st = self._by_name[n]
+            if st.pending_ok:  # a valid frame this period (a bad one too: some data was lost)
+                status = st.pending if st.pending in (OK, OK_SOME_LOST) else OK_SOME_LOST
+                st.periods_since_valid = 0
+            else:
+                st.periods_since_valid += 1
+                if st.pending is not None:
+                    status = st.pending
+                else:
+                    status = TIMEOUT if st.timed_out(now_s) else NO_NEW_DATA
+            st.pending, st.pending_ok = None, False
+            if st.state == NODATA:
+                continue
+            st.window.append(status)
+            while len(st.window) > p.window_size:
+                st.window.popleft()
+            oks = sum(1 for s in st.window if s in (OK, OK_SOME_LOST))
+            errs = sum(1 for s in st.window if s not in (OK, OK_SOME_LOST, REPEATED))
+            if st.state == INIT:
+                if errs <= p.max_error_state_init and oks >= p.min_ok_state_init:
+                    st.state = VALID
+                elif errs > p.max_error_state_init:
+                    st.state = INVALID
+            elif st.state == VALID:
+                if not (errs <= p.max_error_state_valid and oks >= p.min_ok_state_valid):
+                    st.state = INVALID
+            elif errs <= p.max_error_state_invalid and oks >= p.min_ok_state_invalid:
+                st.state = VALID
+
+    def usable(self, name: str) -> bool:
+        """Whether the last valid value of ``name`` may be used after the last tick."""
         st = self._by_name[name]
-        return st.last_ok_s is not None and now_s - st.last_ok_s <= st.timeout_s
+        return (
+            st.state == VALID
+            and st.last_valid_s is not None
+            and st.periods_since_valid <= self.p.hold_periods
+        )
+
+    def state(self, name: str) -> int:
+        """The E2E state of ``name`` (NODATA, INIT, VALID, INVALID)."""
+        return self._by_name[name].state
 
     def values(self, name: str) -> dict[str, float]:
         """Latest accepted physical values of ``name``."""
@@ -212,25 +346,40 @@ class Calibration:
     max_brake_torque_nm: float = 6000.0  # [brakes] G_brk: wheel torque at brake_cmd 1
     front_share: float = 0.65  # [brakes] share of the braking torque on the front axle
     soc_low: float = 0.1  # [vcu] no electric drive at or below this SOC
+    motor_max_speed_rpm: float = 7500.0  # [motor] no torque available at or above this speed
     standstill_kmh: float = 0.1  # below this speed, with no demand: STANDSTILL, else COAST
 
-    @classmethod
-    def from_toml(cls, path: Path) -> Calibration:
-        """Calibration from a vehicle TOML's [brakes] and [vcu] tables."""
-        try:
-            cfg = tomllib.loads(path.read_text())
-        except (OSError, tomllib.TOMLDecodeError) as exc:
-            raise UsageError(f"--vehicle {path}: {exc}") from None
-        b, v = cfg.get("brakes", {}), cfg.get("vcu", {})
-        return cls(
-            max_brake_torque_nm=float(b.get("max_brake_torque_nm", cls.max_brake_torque_nm)),
-            front_share=float(b.get("front_share", cls.front_share)),
-            soc_low=float(v.get("soc_low", cls.soc_low)),
-        )
+
+def from_toml(path: Path) -> tuple[Calibration, E2eParams]:
+    """Calibration ([brakes], [vcu], [motor]) and E2E parameters ([e2e]) of a vehicle TOML;
+    keys it does not have keep the defaults."""
+    try:
+        cfg = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise UsageError(f"--vehicle {path}: {exc}") from None
+    b, v, m = cfg.get("brakes", {}), cfg.get("vcu", {}), cfg.get("motor", {})
+    d = Calibration()
+    cal = Calibration(
+        max_brake_torque_nm=float(b.get("max_brake_torque_nm", d.max_brake_torque_nm)),
+        front_share=float(b.get("front_share", d.front_share)),
+        soc_low=float(v.get("soc_low", d.soc_low)),
+        motor_max_speed_rpm=float(m.get("max_speed_rpm", d.motor_max_speed_rpm)),
+    )
+    e = E2eParams()
+    known = e.__dataclass_fields__
+    unknown = set(cfg.get("e2e", {})) - set(known)
+    if unknown:
+        raise UsageError(f"--vehicle {path}: unknown [e2e] keys {', '.join(sorted(unknown))}")
+    e2e = E2eParams(**{k: type(getattr(e, k))(x) for k, x in cfg.get("e2e", {}).items()})
+    return cal, e2e
 
 
 def even_split(inp: Mapping[str, float], cal: Calibration) -> dict[str, float]:
     """One VCU task on valid inputs (signal name -> value): the outputs by signal name."""
+    inp = dict(inp)
+    for em in ("em1", "em2"):  # at or above the motor's top speed it has no torque, whatever
+        if abs(inp[f"{em}_speed_rpm"]) >= cal.motor_max_speed_rpm:  # its MCU reports
+            inp[f"{em}_max_drive_torque_nm"] = 0.0
     # demand: pedal x available drive torque, within the BMS discharge power
     t_avail = inp["em1_max_drive_torque_nm"] + inp["em2_max_drive_torque_nm"]
     td = max(0.0, min(1.0, inp["accel_pedal"])) * t_avail
@@ -282,6 +431,7 @@ class ForeignVcu:
         *,
         clock: str = "lockstep",
         calibration: Calibration | None = None,
+        e2e: E2eParams | None = None,
         startup_timeout_s: float = 120.0,
         peer_timeout_s: float = 15.0,
         stop: threading.Event | None = None,
@@ -294,7 +444,7 @@ class ForeignVcu:
         self.startup_timeout_s, self.peer_timeout_s = startup_timeout_s, peer_timeout_s
         self.stop = stop or threading.Event()
         self.split = split
-        self.rx = Receiver(db, LISTEN)
+        self.rx = Receiver(db, LISTEN, e2e)
         self.tx = Sender(db, OUTPUT_MESSAGES)
         self.period_s = db.get_message_by_name(SYNC).cycle_time / 1000.0  # the plant's step
         self._sync_id = db.get_message_by_name(SYNC).frame_id
@@ -306,7 +456,8 @@ class ForeignVcu:
     def _compute(self, stamp: int, now_s: float) -> dict[str, float]:
         """Outputs of one task at ``now_s`` with the step stamps, by signal name."""
         t0 = time.perf_counter_ns()
-        if all(self.rx.fresh(n, now_s) for n in INPUT_MESSAGES):
+        self.rx.tick(now_s, INPUT_MESSAGES)  # one supervision period per task
+        if all(self.rx.usable(n) for n in INPUT_MESSAGES):
             inp: dict[str, float] = {}
             for n in INPUT_MESSAGES:
                 inp.update(self.rx.values(n))
@@ -407,8 +558,9 @@ class ForeignVcu:
         c = self.rx.counts
         return (
             f"foreign_vcu: {self.steps} steps ({self.safe_steps} safe state), last step "
-            f"{self.last_step}; rx accepted {c.accepted}, crc {c.crc_errors}, counter "
-            f"{c.counter_errors}, wrong length {c.wrong_length}"
+            f"{self.last_step}; rx accepted {c.accepted} ({c.some_lost} after a loss), crc "
+            f"{c.crc_errors}, repeated {c.repeated}, wrong sequence {c.wrong_sequence}, wrong "
+            f"length {c.wrong_length}, out of range {c.out_of_range}"
         )
 
 
@@ -451,7 +603,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
                    help="lockstep: answer each DYNO_Sync (default); realtime: send every cycle")  # fmt: skip
     p.add_argument("--vehicle", type=Path, metavar="TOML",
-                   help="take the brake and SOC calibration from a vehicle TOML")  # fmt: skip
+                   help="calibration and [e2e] supervision from a vehicle TOML")  # fmt: skip
     p.add_argument("--startup-timeout", type=float, default=120.0, metavar="S",
                    help="give up when no plant frame came this long after start (default 120)")  # fmt: skip
     p.add_argument("--peer-timeout", type=float, default=15.0, metavar="S",
@@ -469,13 +621,13 @@ def main(argv: list[str] | None = None, *, stop: threading.Event | None = None) 
         for s in (signal.SIGINT, signal.SIGTERM):
             previous[s] = signal.signal(s, lambda *_: stop.set())
     try:
-        cal = Calibration.from_toml(args.vehicle) if args.vehicle else Calibration()
+        cal, e2e = from_toml(args.vehicle) if args.vehicle else (Calibration(), E2eParams())
         db = load_dbc(args.dbc)
         bus = open_bus(args.bus)
     except UsageError as exc:
         print(f"foreign_vcu: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    vcu = ForeignVcu(bus, db, clock=args.clock, calibration=cal, stop=stop,
+    vcu = ForeignVcu(bus, db, clock=args.clock, calibration=cal, e2e=e2e, stop=stop,
                      startup_timeout_s=args.startup_timeout, peer_timeout_s=args.peer_timeout)  # fmt: skip
     try:
         vcu.run()

@@ -140,7 +140,7 @@ def test_foreign_vcu_in_a_thread_matches_builtin_even_no_regen() -> None:
     assert result == {"ended": True}
     assert vcu.steps == len(trace) == 11790 and vcu.safe_steps == 0
     c = vcu.rx.counts
-    assert (c.crc_errors, c.counter_errors, c.wrong_length) == (0, 0, 0)
+    assert c.errors == 0 and c.some_lost == 0
     assert_same_as_builtin(trace, summary, cfg)
 
 
@@ -166,6 +166,11 @@ def test_foreign_vcu_as_another_process_over_udp_multicast() -> None:
     assert_same_as_builtin(trace, summary, cfg)
 
 
+def _same_reaction(trace: pd.DataFrame, ref: pd.DataFrame) -> None:
+    for col in ("mode", "em1_torque_nm", "em2_torque_nm", "hyd_brake_front_nm", "speed_kmh"):
+        np.testing.assert_array_equal(trace[col].to_numpy(), ref[col].to_numpy(), err_msg=col)
+
+
 def test_stale_plant_input_puts_the_foreign_vcu_in_safe_state_and_back() -> None:
     steps = set(range(120, 140))
 
@@ -174,16 +179,14 @@ def test_stale_plant_input_puts_the_foreign_vcu_in_safe_state_and_back() -> None
 
     cfg = even_no_regen()
     trace, s, vcu, _ = run_thread(cfg, plant_kw={"tamper": drop_bms}, max_steps=300)
-    # the last BMS_Status (step 119) stays fresh for 5 cycles, the first new one resyncs
+    # held 3 periods (120-122), then INVALID; VALID again after 3 good periods (140-142)
     safe = np.flatnonzero(trace["mode"].to_numpy() == int(Mode.SAFE_STATE))
-    assert list(safe) == list(range(125, 140))
-    assert vcu.safe_steps == s["plant_fallback_steps"] == 15
+    assert list(safe) == list(range(123, 142))
+    assert vcu.safe_steps == s["plant_fallback_steps"] == 19
     bad = trace.iloc[safe]
     assert (bad["em1_torque_nm"] == 0).all() and (bad["em2_torque_nm"] == 0).all()
     # the builtin VCU reacts to the same fault step for step the same way
-    ref = run_builtin(cfg, plant_kw={"tamper": drop_bms}, max_steps=300)
-    for col in ("mode", "em1_torque_nm", "em2_torque_nm", "hyd_brake_front_nm", "speed_kmh"):
-        np.testing.assert_array_equal(trace[col].to_numpy(), ref[col].to_numpy(), err_msg=col)
+    _same_reaction(trace, run_builtin(cfg, plant_kw={"tamper": drop_bms}, max_steps=300))
 
 
 def test_corrupt_plant_frames_are_refused_by_crc_and_counter() -> None:
@@ -196,12 +199,26 @@ def test_corrupt_plant_frames_are_refused_by_crc_and_counter() -> None:
             return can.Message(arbitration_id=msg.arbitration_id, data=data, is_extended_id=False)
         return msg
 
-    _, s, vcu, _ = run_thread(even_no_regen(), plant_kw={"tamper": corrupt}, max_steps=100)
+    cfg = even_no_regen()
+    trace, s, vcu, _ = run_thread(cfg, plant_kw={"tamper": corrupt}, max_steps=100)
     c = vcu.rx.counts
-    # 3 bad CRCs; the next good frame jumped its counter by 4 and is refused too
-    assert (c.crc_errors, c.counter_errors) == (3, 1)
-    assert vcu.safe_steps == 0  # within the 5-cycle freshness the last good values are used
-    assert s["plant_fallback_steps"] == 0
+    # 3 bad CRCs; the next good frame's counter jumped by 4 (> 2): wrong sequence, refused
+    assert (c.crc_errors, c.wrong_sequence, c.some_lost) == (3, 1, 0)
+    # 4 bad periods in a row: INVALID at 53, VALID after 3 good ones (54-56)
+    safe = np.flatnonzero(trace["mode"].to_numpy() == int(Mode.SAFE_STATE))
+    assert list(safe) == [53, 54, 55] and s["plant_fallback_steps"] == 3
+    _same_reaction(trace, run_builtin(cfg, plant_kw={"tamper": corrupt}, max_steps=100))
+
+
+def test_one_lost_plant_frame_is_tolerated() -> None:
+    def drop_one(name, k, msg):
+        return None if (name == "DYNO_Driver" and k == 60) else msg
+
+    cfg = even_no_regen()
+    trace, s, vcu, _ = run_thread(cfg, plant_kw={"tamper": drop_one}, max_steps=100)
+    assert vcu.rx.counts.some_lost == 1 and vcu.rx.counts.errors == 0  # step 61: jump of 2
+    assert vcu.safe_steps == s["plant_fallback_steps"] == 0  # step 60 ran on held values
+    _same_reaction(trace, run_builtin(cfg, plant_kw={"tamper": drop_one}, max_steps=100))
 
 
 def test_foreign_vcu_realtime_clock_sends_periodically() -> None:
@@ -237,13 +254,39 @@ def test_foreign_vcu_frames_pass_the_projects_e2e_check() -> None:
     assert int.from_bytes(status.data[6:8], "little") == 65535  # clamped, not an error
 
 
+def test_even_split_braking_and_speed_limit_numbers() -> None:
+    base = {"accel_pedal": 0.0, "brake_cmd": 0.5, "vehicle_speed_kmh": 50.0,
+            "em1_speed_rpm": 3000.0, "em2_speed_rpm": 3000.0, "em1_max_drive_torque_nm": 117.0,
+            "em2_max_drive_torque_nm": 117.0, "soc": 0.8, "pack_voltage_v": 118.0,
+            "max_discharge_current_a": 750.0}  # fmt: skip
+    cal = fv.Calibration()
+    brake = fv.even_split(base, cal)  # 0.5 x 6000 Nm at the wheels, 65 % front, no regen
+    assert brake["mode"] == fv.HYDRAULIC_BRAKE and brake["brake_torque_demand_nm"] == 3000.0
+    assert brake["hyd_brake_front_nm"] == pytest.approx(1950.0)
+    assert brake["hyd_brake_rear_nm"] == pytest.approx(1050.0)
+    assert brake["em1_torque_cmd_nm"] == brake["em2_torque_cmd_nm"] == 0.0
+    # EM1 at its top speed has no torque: the whole demand goes to EM2 (alpha 1)
+    fast = fv.even_split({**base, "brake_cmd": 0.0, "accel_pedal": 0.2, "em1_speed_rpm": 7500.0,
+                          "em2_speed_rpm": 1000.0}, cal)  # fmt: skip
+    assert fast["drive_torque_demand_nm"] == pytest.approx(0.2 * 117.0)
+    assert (fast["alpha"], fast["em1_torque_cmd_nm"]) == (1.0, 0.0)
+    # the BMS discharge power limits the demand: 118 V x 100 A / (6000 rpm in rad/s)
+    weak = fv.even_split({**base, "brake_cmd": 0.0, "accel_pedal": 1.0, "em1_speed_rpm": 6000.0,
+                          "em2_speed_rpm": 6000.0, "max_discharge_current_a": 100.0}, cal)  # fmt: skip
+    assert weak["drive_torque_demand_nm"] == pytest.approx(11800.0 / (6000.0 * 3.141592653589793 / 30.0))
+    assert weak["alpha"] == 0.5
+
+
 def test_calibration_defaults_are_the_vehicle_tomls() -> None:
     cfg = tomllib.loads(TOML.read_text())
-    cal = fv.Calibration()
-    assert cal == fv.Calibration.from_toml(TOML)
+    cal, e2e = fv.Calibration(), fv.E2eParams()
+    assert (cal, e2e) == fv.from_toml(TOML)
     assert cal.max_brake_torque_nm == cfg["brakes"]["max_brake_torque_nm"] == 6000.0
     assert cal.front_share == cfg["brakes"]["front_share"] == 0.65
     assert cal.soc_low == cfg["vcu"]["soc_low"] == 0.1
+    assert cal.motor_max_speed_rpm == cfg["motor"]["max_speed_rpm"] == 7500.0
+    assert {k: getattr(e2e, k) for k in cfg["e2e"]} == cfg["e2e"]
+    assert (e2e.max_delta_counter, e2e.hold_periods, e2e.window_size) == (2, 3, 4)
 
 
 def test_cli_exit_codes_and_one_line_errors(tmp_path) -> None:
