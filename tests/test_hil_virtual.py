@@ -110,16 +110,55 @@ def _check_fallback(trace: pd.DataFrame, steps: range, cfg) -> None:
     assert bad["brake_fallback"].all()
 
 
-def test_bad_crc_makes_plant_brake_safely_and_recover() -> None:
+E2E = base_config("nedc").e2e  # the vehicle TOML's [e2e]: hold 3 periods, recover after 3 OK
+
+
+def test_bad_crc_holds_then_brakes_safely_then_recovers() -> None:
     cfg = base_config("nedc")
     steps = range(110, 130)  # accelerating at ~11-13 s
     trace, s, _, _ = run_pair(cfg, vcu_kw={"tamper": _corrupt_crc(set(steps))}, max_steps=300)
-    _check_fallback(trace, steps, cfg)
-    # The first good frame after a short corruption shows a counter jump (one more invalid step);
-    # after more than the timeout (5 cycles) the receiver resynchronises on it instead.
-    assert s["plant_fallback_steps"] == len(steps)
-    assert (trace["mode"].iloc[135:300] != int(Mode.SAFE_STATE)).all()
-    assert s["plant_rx_errors"] >= len(steps)
+    held = range(110, 110 + E2E.hold_periods)
+    # the last valid command is held hold_periods steps, then the brake fallback until the
+    # message is VALID again (min_ok_state_invalid good periods after the fault ends)
+    fallback = range(held.stop, 130 + E2E.min_ok_state_invalid - 1)
+    assert not trace["fallback"].iloc[list(held)].any()
+    _check_fallback(trace, fallback, cfg)
+    assert s["plant_fallback_steps"] == len(fallback)
+    assert trace["fallback"].to_numpy().nonzero()[0].tolist() == list(fallback)
+    assert s["plant_held_steps"] == len(held)
+    assert (trace["mode"].iloc[fallback.stop : 300] != int(Mode.SAFE_STATE)).all()
+    assert s["plant_e2e"]["VCU_TorqueCmd"]["crc_errors"] == len(steps)
+    assert (trace["e2e_VCU_TorqueCmd"].iloc[fallback] == 3).all()  # INVALID
+
+
+def test_single_corrupt_frame_costs_no_fallback_step() -> None:
+    cfg = base_config("nedc")
+    trace, s, _, _ = run_pair(cfg, vcu_kw={"tamper": _corrupt_crc({120})}, max_steps=200)
+    assert s["plant_fallback_steps"] == 0 and s["plant_held_steps"] == 1
+    assert s["plant_e2e"]["VCU_TorqueCmd"]["crc_errors"] == 1
+    assert s["plant_e2e"]["VCU_TorqueCmd"]["some_lost"] == 1  # the next frame is accepted
+
+
+def test_every_seventh_corrupt_frame_keeps_the_car_on_its_trace() -> None:
+    """Issue 11's foreign VCU: every 7th frame of each message with a bad CRC (14 %)."""
+    cfg = base_config("nedc")
+    n = 600
+
+    def tamper(name, k, msg):
+        if k % 7 == 6:
+            data = bytearray(msg.data)
+            data[0] ^= 0xFF
+            return can.Message(arbitration_id=msg.arbitration_id, data=data, is_extended_id=False)
+        return msg
+
+    trace, s, _, _ = run_pair(cfg, vcu_kw={"tamper": tamper}, max_steps=n)
+    ref, _, _, _ = run_pair(cfg, max_steps=n)
+    assert s["plant_fallback_steps"] == 0
+    assert s["plant_held_steps"] == len([k for k in range(n) if k % 7 == 6])
+    dev = np.abs(trace["speed_kmh"].to_numpy() - ref["speed_kmh"].to_numpy())
+    assert dev.max() < 2.0
+    err = np.abs(trace["speed_kmh"] - trace["speed_desired_kmh"]).to_numpy()
+    assert err.max() < 2.0
 
 
 def test_stuck_counter_is_refused_then_recovers() -> None:
@@ -137,13 +176,15 @@ def test_stuck_counter_is_refused_then_recovers() -> None:
         return msg
 
     trace, s, _, _ = run_pair(cfg, vcu_kw={"tamper": tamper}, max_steps=300)
-    assert s["plant_fallback_steps"] >= len(steps) - 1
+    # REPEATED frames are not new data: held, then the safe state, then back
+    assert s["plant_fallback_steps"] >= len(steps) - E2E.hold_periods - 1
+    assert s["plant_e2e"]["VCU_BrakeCmd"]["repeated"] >= len(steps) - 1
     assert (trace["mode"].iloc[170:300] != int(Mode.SAFE_STATE)).all()
 
 
 def test_late_commands_time_out_into_safe_state() -> None:
     cfg = base_config("nedc")
-    steps = set(range(200, 205))
+    steps = set(range(200, 210))
 
     def drop(name, k, msg):
         return None if (name == "VCU_TorqueCmd" and k in steps) else msg
@@ -151,7 +192,7 @@ def test_late_commands_time_out_into_safe_state() -> None:
     trace, s, _, _ = run_pair(cfg, vcu_kw={"tamper": drop}, plant_kw={"command_timeout_s": 0.2},
                               max_steps=260)  # fmt: skip
     assert s["plant_late_commands"] == len(steps)
-    _check_fallback(trace, range(200, 205), cfg)
+    _check_fallback(trace, range(200 + E2E.hold_periods, 210), cfg)
 
 
 def test_vcu_goes_safe_when_plant_frames_go_stale() -> None:
@@ -162,10 +203,11 @@ def test_vcu_goes_safe_when_plant_frames_go_stale() -> None:
         return None if (name == "BMS_Status" and k in steps) else msg
 
     trace, s, rep, _ = run_pair(cfg, plant_kw={"tamper": drop_bms}, max_steps=300)
-    # Stale after 5 cycle times (GenMsgCycleTime 100 ms, timeout 5 cycles): safe from ~125.
+    # held hold_periods steps, then safe until VALID again (3 good periods after the drop)
     safe = np.flatnonzero(trace["mode"].to_numpy() == int(Mode.SAFE_STATE))
-    assert rep["vcu_safe_state_steps"] == len(safe) >= 10
-    assert safe.min() >= 120 and safe.max() < 141
+    assert rep["vcu_safe_state_steps"] == len(safe)
+    assert safe.min() == 120 + E2E.hold_periods
+    assert safe.max() == 140 + E2E.min_ok_state_invalid - 2
     assert (trace["mode"].iloc[145:300] != int(Mode.SAFE_STATE)).all()
 
 

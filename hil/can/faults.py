@@ -54,6 +54,7 @@ __all__ = [
     "MESSAGE_KINDS",
     "PROCESS_KINDS",
     "FaultEvent",
+    "FaultSet",
     "FaultSpec",
     "FaultyBus",
     "frames_per_s",
@@ -165,7 +166,9 @@ def _number(text: str, what: str, where: str) -> float:
 def _build(kind: str, target: str | None, start: float, dur: float, params: dict[str, float],
            where: str, text: str) -> FaultSpec:  # fmt: skip
     if kind not in FAULT_KINDS:
-        raise HilError(f"{where}: unknown fault kind {kind!r} (expected one of {', '.join(FAULT_KINDS)})")
+        raise HilError(
+            f"{where}: unknown fault kind {kind!r} (expected one of {', '.join(FAULT_KINDS)})"
+        )
     if not (math.isfinite(start) and start >= 0):
         raise HilError(f"{where}: start {start!r}: expected a time >= 0 s")
     if not (math.isfinite(dur) and dur >= 0):
@@ -266,6 +269,7 @@ def load_faults(path: str | Path) -> list[FaultSpec]:
                 params[k] = float(v)
         text = f"{kind}{':' + target if target else ''}@{float(start):g}"
         text += f"+{float(dur):g}" if dur else ""
+        text += "".join(f",{k}={v:g}" for k, v in params.items())
         out.append(_build(kind, target, float(start), float(dur), params, where, text))
     return out
 
@@ -279,10 +283,14 @@ def validate_faults(faults: Iterable[FaultSpec], db: cantools.database.Database)
             msg = db.get_message_by_name(f.message)
         except KeyError:
             names = ", ".join(m.name for m in db.messages)
-            raise HilError(f"fault {f.name!r}: no message {f.message!r} in the DBC (expected one of {names})") from None
+            raise HilError(
+                f"fault {f.name!r}: no message {f.message!r} in the DBC (expected one of {names})"
+            ) from None
         if f.signal is not None and f.signal not in [s.name for s in msg.signals]:
             names = ", ".join(s.name for s in msg.signals)
-            raise HilError(f"fault {f.name!r}: {f.message} has no signal {f.signal!r} (expected one of {names})")
+            raise HilError(
+                f"fault {f.name!r}: {f.message} has no signal {f.signal!r} (expected one of {names})"
+            )
 
 
 def frames_per_s(load: float, bitrate: float, dlc: int = FRAME_LENGTH) -> float:
@@ -374,6 +382,8 @@ class FaultyBus(can.BusABC):
         ]
         #: frames sent by bus faults
         self.bus_fault_frames = 0
+        #: whether the last send() went onto the bus at once
+        self.last_send_delivered = True
         for t in self._threads:
             t.start()
 
@@ -459,7 +469,11 @@ class FaultyBus(can.BusABC):
             raw[f.signal] = round((value - sig.offset) / sig.scale)
         else:
             raw[f.signal] = -1 if sig.is_signed else (1 << sig.length) - 1
-        lo, hi = (-(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1) if sig.is_signed else (0, (1 << sig.length) - 1)
+        lo, hi = (
+            (-(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1)
+            if sig.is_signed
+            else (0, (1 << sig.length) - 1)
+        )
         raw[f.signal] = min(max(int(raw[f.signal]), lo), hi)
         data = bytearray(m.encode(raw, scaling=False, strict=False, padding=False))
         data[1] = (data[1] & ~COUNTER_MASK & 0xFF) | (msg.data[1] & COUNTER_MASK)
@@ -472,7 +486,10 @@ class FaultyBus(can.BusABC):
 
     # the BusABC interface ----------------------------------------------------------------
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Send through the tx faults of ``msg``'s message; :attr:`last_send_delivered` says
+        whether it went onto the bus now (False: dropped or delayed)."""
         self._release_tx()
+        self.last_send_delivered = True
         states = self._tx.get(msg.arbitration_id)
         if not states:
             self.bus.send(msg, timeout)
@@ -480,23 +497,14 @@ class FaultyBus(can.BusABC):
         t = self._clock()
         out, delay = self._apply(states, msg, t, "tx")
         if out is None:
+            self.last_send_delivered = False
             return
         if delay > 0:
             self._seq += 1
             heapq.heappush(self._delayed_tx, (t + delay, self._seq, out))
+            self.last_send_delivered = False
             return
         self.bus.send(out, timeout)
-
-    def sent(self, msg: can.Message) -> bool:
-        """Whether the last :meth:`send` of ``msg``'s id went onto the bus now (False: a fault
-        dropped or delayed it)."""
-        if not self.events:
-            return True
-        e = self.events[-1]
-        return not (e.direction == "tx" and e.action in ("dropped", "delayed")
-                    and self._by_id.get(msg.arbitration_id) is not None
-                    and e.message == self._by_id[msg.arbitration_id].name
-                    and e.t_s == self._clock())  # fmt: skip
 
     def _release_tx(self) -> None:
         t = self._clock()
@@ -598,6 +606,63 @@ class FaultyBus(can.BusABC):
             "faults_by_action": by_action,
             "faults_bus_frames_sent": self.bus_fault_frames,
         }
+
+
+class FaultSet:
+    """A node's declared faults: the bus it should use (a :class:`FaultyBus` when there are
+    message or bus faults, else the bus itself), the run time, and the per-step fault column.
+
+    Process faults are not applied here (the runner carries them out); they still show in the
+    fault column and the summary."""
+
+    def __init__(self, faults: Sequence[FaultSpec], bus: can.BusABC,
+                 db: cantools.database.Database, own: Iterable[str],
+                 on_consumed: Callable[[can.Message], None] | None = None) -> None:  # fmt: skip
+        self.specs = list(faults)
+        self._t_s = 0.0
+        wire = [f for f in self.specs if f.kind not in PROCESS_KINDS]
+        self.faulty: FaultyBus | None = None
+        if wire:
+            self.faulty = FaultyBus(bus, wire, db, own=own, clock=lambda: self._t_s,
+                                    on_consumed=on_consumed)  # fmt: skip
+        else:
+            validate_faults(self.specs, db)
+        self.bus: can.BusABC = self.faulty or bus
+
+    def at(self, t_s: float) -> None:
+        """The run time of the step about to be played."""
+        self._t_s = t_s
+        if self.faulty is not None:
+            self.faulty.set_time(t_s)
+
+    def active_column(self, times_s: Any) -> list[str]:
+        """Per step, the names of the faults whose window covers it (';'-joined, '' if none)."""
+        out = []
+        for t in times_s:
+            names = [f.name for f in self.specs if _covers(f, float(t))]
+            out.append(";".join(names))
+        return out
+
+    @property
+    def events(self) -> list[FaultEvent]:
+        return list(self.faulty.events) if self.faulty is not None else []
+
+    def summary(self, side: str) -> dict[str, Any]:
+        """What was declared and what it did, for summary.json (keys prefixed by ``side``)."""
+        if not self.specs:
+            return {f"{side}_faults": []}
+        d: dict[str, Any] = {f"{side}_faults": [f.to_dict() for f in self.specs]}
+        if self.faulty is not None:
+            d.update({f"{side}_{k}": v for k, v in self.faulty.summary().items()})
+        return d
+
+
+def _covers(f: FaultSpec, t_s: float) -> bool:
+    """Whether a step at ``t_s`` lies in the fault's window (a once-fault: the step of its
+    start, one period long in the column)."""
+    if f.duration_s == ONCE:
+        return f.start_s <= t_s < f.start_s + 0.1
+    return f.start_s <= t_s < f.end_s
 
 
 def _copy(msg: can.Message, data: bytes | bytearray | None = None) -> can.Message:

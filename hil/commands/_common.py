@@ -11,7 +11,12 @@ from hil.logs.rundir import run_dir, write_json
 from vcu_sim.interface import STRATEGIES
 
 __all__ = [
+    "FAULT_COUNTERS",
     "add_bus_arguments",
+    "add_fault_arguments",
+    "fault_exit_code",
+    "faults_from_args",
+    "format_fault_counters",
     "add_config_arguments",
     "config_argv",
     "config_from_args",
@@ -30,6 +35,71 @@ def add_bus_arguments(p: argparse.ArgumentParser, *, default_bus: str | None = N
                    help="socketcan:vcan0 | socketcan:can0 | virtual:<name>")  # fmt: skip
     p.add_argument("--clock", choices=CLOCKS, default="lockstep",
                    help="lockstep: plant is the time master (default); realtime: monotonic deadlines")  # fmt: skip
+
+
+def add_fault_arguments(p: argparse.ArgumentParser) -> None:
+    """--fault, --faults and --fail-on-fallback, shared by plant, vcu and run."""
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault, repeatable: KIND[:TARGET][@START[+DURATION]][,key=value], "
+                   "e.g. drop:VCU_TorqueCmd@10+1, corrupt-crc:VCU_Status@5, flood@20+5,load=0.5, "
+                   "pause:vcu@30+2 (kinds and parameters: docs/faults.md)")  # fmt: skip
+    p.add_argument("--faults", metavar="FILE.toml",
+                   help="faults from a TOML file of [[fault]] tables (kind, message/process, "
+                   "signal, start_s, duration_s, parameters)")  # fmt: skip
+    p.add_argument("--fail-on-fallback", action="store_true",
+                   help="exit 1 if any step ran in the safe state or the brake fallback")  # fmt: skip
+
+
+def faults_from_args(args: argparse.Namespace) -> list[Any]:
+    """The run's faults: --faults FILE first, then each --fault, checked against the DBC."""
+    from hil.can.codec import load_dbc
+    from hil.can.faults import load_faults, parse_fault, validate_faults
+
+    faults = load_faults(args.faults) if getattr(args, "faults", None) else []
+    faults += [parse_fault(t) for t in getattr(args, "fault", [])]
+    validate_faults(faults, load_dbc())
+    return faults
+
+
+#: Fault-related counters of a HIL summary, always shown on the console (0 when nothing happened).
+FAULT_COUNTERS = {
+    "plant_fallback_steps": "plant: steps in brake fallback (no valid VCU command)",
+    "plant_held_steps": "plant: steps on a held VCU command",
+    "plant_late_commands": "plant: lock-step answers later than --command-timeout",
+    "plant_rx_errors": "plant: rejected VCU frames and timeouts",
+    "vcu_safe_state_steps": "vcu: steps in the safe state",
+    "vcu_held_steps": "vcu: steps on held inputs",
+    "vcu_rx_errors": "vcu: rejected plant frames and timeouts",
+    "plant_faults_frames_touched": "faults: frames touched",
+    "plant_faults_bus_frames_sent": "faults: bus-fault frames sent",
+    "vcu_faults_frames_touched": "faults (vcu side): frames touched",
+}
+
+
+def format_fault_counters(summary: dict[str, Any]) -> str:
+    """The fault counters as aligned lines (a missing counter of this side is left out)."""
+    lines = []
+    for key, label in FAULT_COUNTERS.items():
+        if key in summary:
+            lines.append(f"  {label:<54} {summary[key]}")
+    faults = summary.get("plant_faults") or summary.get("vcu_faults") or []
+    for f in faults:
+        lines.append(f"  fault declared: {f.get('name')}")
+    return "\n".join(lines)
+
+
+def fault_exit_code(args: argparse.Namespace, code: int, summary: dict[str, Any]) -> int:
+    """``code``, or 1 with one line on stderr when --fail-on-fallback and the run was faulty."""
+    if code != 0 or not getattr(args, "fail_on_fallback", False):
+        return code
+    bad = {k: summary.get(k, 0) for k in ("plant_fallback_steps", "vcu_safe_state_steps")}
+    if any(bad.values()):
+        import sys
+
+        what = ", ".join(f"{k} {v}" for k, v in bad.items() if v)
+        print(f"error: --fail-on-fallback: the run was faulty ({what})", file=sys.stderr)
+        return 1
+    return code
 
 
 def add_config_arguments(

@@ -8,7 +8,11 @@ from pathlib import Path
 from hil.commands._common import (
     add_bus_arguments,
     add_config_arguments,
+    add_fault_arguments,
     config_from_args,
+    fault_exit_code,
+    faults_from_args,
+    format_fault_counters,
     format_summary,
     run_dir,
 )
@@ -27,6 +31,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="lock-step: wait this long for the VCU's answer, then brake safely")  # fmt: skip
     p.add_argument("--peer-timeout", type=float, default=15.0, metavar="S",
                    help="stop with an error when the VCU is silent this long")  # fmt: skip
+    add_fault_arguments(p)
+    p.add_argument("--vcu-pid", type=int, help=argparse.SUPPRESS)  # hil run: process faults
     add_hil_rerun_arguments(p, default_save="<out>/plant.rrd")
     p.set_defaults(func=run)
 
@@ -36,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
     from hil.rig.runner import StopOnSignal, check_bus_usable, run_plant
 
     cfg = config_from_args(args)
+    faults = faults_from_args(args)
     spec = parse_bus_spec(args.bus)
     check_bus_usable(spec)
     out = (
@@ -47,11 +54,13 @@ def run(args: argparse.Namespace) -> int:
         code, summary = run_plant(cfg, spec, args.clock, out, record=args.record, stop=sig.event,
                                   command_timeout_s=args.command_timeout,
                                   peer_timeout_s=args.peer_timeout,
+                                  faults=faults, vcu_pid=args.vcu_pid,
                                   rerun=side_rerun("plant", args.rerun, args.rerun_recording_id,
                                                    out / "plant.rrd"))  # fmt: skip
     if sig.reason:
         print(f"plant: stopped by {sig.reason}")
     if summary:
         print(format_summary(summary))
+        print(format_fault_counters(summary))
     print(f"  output: {out}")
-    return code
+    return fault_exit_code(args, code, summary)

@@ -8,8 +8,12 @@ import argparse
 from hil.commands._common import (
     add_bus_arguments,
     add_config_arguments,
+    add_fault_arguments,
     config_argv,
     config_from_args,
+    fault_exit_code,
+    faults_from_args,
+    format_fault_counters,
     format_summary,
     run_dir,
 )
@@ -26,6 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--record", default="log", metavar="FMT",
                    help="bus log format: log (candump, default), asc, blf, csv, trc, mf4, or none")  # fmt: skip
     p.add_argument("--threads", action="store_true", help="both sides in this process (any bus)")
+    add_fault_arguments(p)
     add_hil_rerun_arguments(p, default_save="<run folder>/plant.rrd and vcu.rrd, one recording")
     p.set_defaults(func=run)
 
@@ -40,6 +45,7 @@ def run(args: argparse.Namespace) -> int:
     )
 
     cfg = config_from_args(args)
+    faults = faults_from_args(args)
     spec, notice = resolve_bus(args.bus)
     if notice:
         print(notice)
@@ -56,10 +62,17 @@ def run(args: argparse.Namespace) -> int:
     with StopOnSignal() as sig:
         if in_process:
             code, s = run_threads(cfg, spec, args.clock, out, record=record, stop=sig.event,
-                                  rerun=rerun)  # fmt: skip
+                                  rerun=rerun, faults=faults)  # fmt: skip
         else:
             code, s = run_processes(
-                config_argv(args), spec, args.clock, out, record=record, stop=sig.event, rerun=rerun
+                config_argv(args),
+                spec,
+                args.clock,
+                out,
+                record=record,
+                stop=sig.event,
+                rerun=rerun,
+                faults=faults,
             )
     if sig.reason:
         print(f"hil run: stopped by {sig.reason}")
@@ -72,8 +85,8 @@ def run(args: argparse.Namespace) -> int:
           f"{spec.interface}:{spec.channel} ({mode}, {args.clock})")  # fmt: skip
     if s:
         print(format_summary(s))
-        for key in ("x_real_time", "plant_fallback_steps", "plant_late_commands", "vcu_safe_state_steps", "plant_rx_errors", "vcu_rx_errors",
-                    "vcu_task_period_jitter_median_us", "vcu_task_period_jitter_p99_us",
+        print(format_fault_counters(s))
+        for key in ("x_real_time", "vcu_restarts", "vcu_task_period_jitter_median_us", "vcu_task_period_jitter_p99_us",
                     "vcu_task_period_jitter_max_us", "vcu_task_deadline_misses",
                     "plant_frame_period_jitter_median_us", "plant_frame_period_jitter_p99_us",
                     "plant_frame_period_jitter_max_us"):  # fmt: skip
@@ -83,4 +96,4 @@ def run(args: argparse.Namespace) -> int:
     if rerun is not None:
         print(f"  rerun: recording {rerun.recording_id} -> {rerun.describe()}")
     print(f"  output: {out}")
-    return code
+    return fault_exit_code(args, code, s)

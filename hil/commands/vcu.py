@@ -8,7 +8,11 @@ from pathlib import Path
 from hil.commands._common import (
     add_bus_arguments,
     add_config_arguments,
+    add_fault_arguments,
     config_from_args,
+    fault_exit_code,
+    faults_from_args,
+    format_fault_counters,
     run_dir,
     write_json,
 )
@@ -28,6 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "run.json, into --out")  # fmt: skip
     p.add_argument("--out", metavar="DIR",
                    help="folder of --record (default: recordings/<run-id>)")  # fmt: skip
+    add_fault_arguments(p)
     add_hil_rerun_arguments(
         p, default_save="vcu.rrd beside --report, else recordings/vcu-<time>.rrd"
     )
@@ -40,6 +45,7 @@ def run(args: argparse.Namespace) -> int:
     from hil.rig.runner import StopOnSignal, check_bus_usable, run_vcu
 
     cfg = config_from_args(args)
+    faults = faults_from_args(args)
     spec = parse_bus_spec(args.bus)
     check_bus_usable(spec)
     out = None
@@ -60,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
             rerun=side_rerun("vcu", args.rerun, args.rerun_recording_id, rrd),
             out=out,
             record=args.record,
+            faults=faults,
         )
     if sig.reason:
         print(f"vcu: stopped by {sig.reason}")
@@ -70,6 +77,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"vcu: recorded to {out}")
     print(
         "vcu: "
-        + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in rep.items())
+        + ", ".join(
+            f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+            for k, v in rep.items()
+            if not isinstance(v, dict | list)
+        )
     )
-    return code
+    print(format_fault_counters(rep))
+    return fault_exit_code(args, code, rep)

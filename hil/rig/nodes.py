@@ -13,7 +13,7 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -22,6 +22,7 @@ import numpy as np
 
 from hil.can.bus import CLOCKS
 from hil.can.codec import Encoder, Receiver, fill_dataclass, load_dbc
+from hil.can.faults import FaultSet, FaultSpec
 from hil.sim.config import RunConfig
 from hil.sim.offline import build_plant, build_vcu, records_to_trace, summarize
 from plant.model import NodeReport, StepRecord
@@ -50,6 +51,27 @@ class PeerLost(Exception):  # noqa: N818 - a run outcome
 
 class Stopped(Exception):  # noqa: N818 - a run outcome
     """The run was stopped from outside (signal or stop event)."""
+
+
+class Killed(Exception):  # noqa: N818 - a run outcome
+    """A process fault killed this side (threads: the emulated SIGKILL; nothing more is sent)."""
+
+
+@dataclass
+class Liveness:
+    """Process faults for a side that runs as a thread (python-can virtual bus): ``killed``
+    ends its loop at once as SIGKILL would (no END, no report), ``frozen`` stops it as SIGSTOP
+    would until cleared (frames queue on its bus meanwhile)."""
+
+    killed: threading.Event = field(default_factory=threading.Event)
+    frozen: threading.Event = field(default_factory=threading.Event)
+
+    def check(self, stop: threading.Event) -> None:
+        """Raise Killed, or block while frozen; called at the top of a node's loop."""
+        while self.frozen.is_set() and not self.killed.is_set() and not stop.is_set():
+            time.sleep(0.005)
+        if self.killed.is_set():
+            raise Killed("killed by a process fault")
 
 
 @dataclass
@@ -117,15 +139,28 @@ class PlantNode:
         max_steps: int | None = None,
         on_step: Callable[[int, StepRecord, VcuOutputs], None] | None = None,
         tamper: Callable[[str, int, can.Message], can.Message | None] | None = None,
+        faults: Sequence[FaultSpec] = (),
+        on_time: Callable[[float], None] | None = None,
+        liveness: Liveness | None = None,
     ) -> None:
         if clock not in CLOCKS:
             raise ValueError(f"clock {clock!r}: expected one of {', '.join(CLOCKS)}")
         self.cfg = cfg
-        self.bus = bus
         self.clock_mode = clock
         self.db = load_dbc()
+        #: called with the run time before each step (the runner's process faults)
+        self.on_time = on_time
+        self.liveness = liveness or Liveness()
+        self.faults = FaultSet(faults, bus, self.db, (*PLANT_MESSAGES, SYNC), self._swallowed)
+        self.bus = self.faults.bus
         self.enc = Encoder(self.db)
-        self.rx = Receiver(self.db, messages=VCU_MESSAGES)
+        self.rx = Receiver(self.db, messages=VCU_MESSAGES, e2e=cfg.e2e)
+        self._swallowed_ids: set[int] = set()
+        #: the last VCU frame values of each message that arrived valid with the right step
+        self._last_good: dict[str, dict[str, float]] = {}
+        self.held_steps = 0
+        self.e2e_states: dict[str, list[int]] = {n: [] for n in VCU_MESSAGES}
+        self.fallback: list[bool] = []
         self._vcu_ids = {self.enc.frame_id(n) for n in VCU_MESSAGES}
         self.plant = build_plant(cfg)
         s0 = self.plant.initial_state(cfg.soc0)  # compile the plant's kernels before step 0
@@ -149,7 +184,9 @@ class PlantNode:
 
     # frames -----------------------------------------------------------------------------
     def _values(self, k: int, sensed, state, last: StepRecord | None) -> dict[str, float]:
-        v: dict[str, float] = {f: getattr(sensed.report, f) for f in NodeReport.__dataclass_fields__}
+        v: dict[str, float] = {
+            f: getattr(sensed.report, f) for f in NodeReport.__dataclass_fields__
+        }
         v.update(
             run_state=RUN,
             step_counter=k,
@@ -168,20 +205,43 @@ class PlantNode:
         )
         return v
 
-    def _send(self, name: str, values: dict[str, float]) -> None:
+    def _swallowed(self, msg: can.Message) -> None:
+        """A fault swallowed (dropped or delayed) this received frame: do not wait for it."""
+        self._swallowed_ids.add(msg.arbitration_id)
+
+    def _send(self, name: str, values: dict[str, float]) -> bool:
+        """Send one frame; False if it did not go onto the bus now (tamper or a fault)."""
         msg = self.enc.encode(name, values)
         if self.tamper is not None:
             msg = self.tamper(name, self.k, msg)
             if msg is None:
-                return
+                return False
         self.bus.send(msg)
         if self.on_sent is not None:
             self.on_sent(msg)
+        return getattr(self.bus, "last_send_delivered", True)
 
-    def _send_step(self, values: dict[str, float]) -> None:
+    def _send_step(self, values: dict[str, float]) -> bool:
+        """The step's frames then DYNO_Sync; False if the sync did not go out now."""
         for name in PLANT_MESSAGES:
             self._send(name, values)
-        self._send(SYNC, values)
+        return self._send(SYNC, values)
+
+    def _supervised(self, got: dict[str, dict[str, float]], now_s: float) -> dict[str, dict]:
+        """Close the period: the E2E state machines step; a message that did not arrive valid
+        this step is replaced by its last valid value while it is usable (held)."""
+        self.rx.tick(now_s)
+        out: dict[str, dict[str, float]] = {}
+        held = False
+        for n in VCU_MESSAGES:
+            self.e2e_states[n].append(int(self.rx.e2e_state(n)))
+            if n in got and self.rx.usable(n):
+                out[n] = self._last_good[n] = got[n]
+            elif n in self._last_good and self.rx.usable(n):
+                out[n] = self._last_good[n]
+                held = True
+        self.held_steps += held
+        return out
 
     def _command(
         self, got: dict[str, dict[str, float]]
@@ -223,6 +283,10 @@ class PlantNode:
         while len(arrived) < len(VCU_MESSAGES):
             if self.stop.is_set():
                 raise Stopped("stop requested")
+            if self._swallowed_ids:
+                arrived |= self._swallowed_ids & self._vcu_ids
+                self._swallowed_ids.clear()
+                continue
             now = clock()
             if now - t_start > limit:
                 if k == 0:
@@ -268,24 +332,26 @@ class PlantNode:
                     raise Stopped("stop requested")
                 sensed = self.plant.sense(state)
                 values = self._values(k, sensed, state, last)
+                self.faults.at(k * self.dt)
+                if self.on_time is not None:
+                    self.on_time(k * self.dt)
+                self.liveness.check(self.stop)
                 if self.clock_mode == "lockstep":
                     self.timing.starts_s.append(clock())
-                    self._send_step(values)
-                    got = self._await_answer(k, values, k * self.dt)
-                    cmd, out, us = self._command(got)
+                    self._swallowed_ids.clear()
+                    if self._send_step(values) or k == 0:
+                        got = self._await_answer(k, values, k * self.dt)
+                    else:  # the sync was dropped or delayed: no answer can come this step
+                        got = {}
+                    cmd, out, us = self._command(self._supervised(got, k * self.dt))
                 else:
                     deadline = t0 + k * self.dt
                     _sleep_until(deadline, clock, self.stop)
                     start = clock()
                     self.timing.starts_s.append(start)
                     self.timing.lateness_s.append(start - deadline)
-                    self._drain(start)
-                    got = {
-                        n: self.rx.message_values(n)
-                        for n in VCU_MESSAGES
-                        if self.rx.fresh(n, start)
-                    }
-                    cmd, out, us = self._command(got)
+                    got = self._drain(start)
+                    cmd, out, us = self._command(self._supervised(got, start))
                     self._send_step(values)
                     if start - self._last_vcu_rx > self.peer_timeout_s:
                         raise PeerLost(
@@ -294,6 +360,7 @@ class PlantNode:
                     self.timing.busy_s.append(clock() - start)
                 if cmd is None:
                     self.fallback_steps += 1
+                self.fallback.append(cmd is None)
                 state, rec = self.plant.step(state, sensed, cmd)
                 recs.append(rec)
                 outs.append(out)
@@ -306,17 +373,31 @@ class PlantNode:
             self._finish(values if self.k else None)
             wall = clock() - t0
         trace = records_to_trace(recs, outs, comp)
+        self._fault_columns(trace)
         summary = summarize(trace, self.cfg, self.cfg.cycle(), self.cfg.strategy.name, wall)
         summary.update(self.report(wall, len(recs)))
         return trace, summary
 
-    def _drain(self, now: float) -> None:
+    def _fault_columns(self, trace: Any) -> None:
+        """The reaction per step: fallback, E2E state of each VCU message, active faults."""
+        n = len(trace)
+        trace["fallback"] = np.asarray(self.fallback[:n], dtype=bool)
+        for name, states in self.e2e_states.items():
+            trace[f"e2e_{name}"] = np.asarray(states[:n], dtype=np.int8)
+        trace["fault"] = self.faults.active_column(trace["time_s"].to_numpy())
+
+    def _drain(self, now: float) -> dict[str, dict[str, float]]:
+        """Read what is queued; the VCU messages that arrived valid, by name."""
+        got: dict[str, dict[str, float]] = {}
         while True:
             msg = self.bus.recv(timeout=0.0)
             if msg is None:
-                return
-            if self.rx.feed(msg, now) is not None or msg.arbitration_id in self._vcu_ids:
+                return got
+            name = self.rx.feed(msg, now)
+            if name is not None or msg.arbitration_id in self._vcu_ids:
                 self._last_vcu_rx = now
+            if name is not None:
+                got[name] = dict(self.rx.message_values(name))
 
     def _finish(self, values: dict[str, float] | None) -> None:
         """Tell the VCU the run is over (a few DYNO_Sync END frames)."""
@@ -337,9 +418,12 @@ class PlantNode:
             "hil_wall_s": wall_s,
             "x_real_time": sim_s / wall_s if wall_s > 0 else math.nan,
             "plant_fallback_steps": self.fallback_steps,
+            "plant_held_steps": self.held_steps,
             "plant_late_commands": self.late_commands,
             "plant_rx": self.rx.summary(),
             "plant_rx_errors": self.rx.stats.total_errors,
+            "plant_e2e": {n: m.to_dict() for n, m in self.rx.stats.messages.items()},
+            **self.faults.summary("plant"),
         }
         if self.clock_mode == "realtime":
             r.update(self.timing.summary("plant_frame"))
@@ -367,15 +451,20 @@ class VcuNode:
         on_sent: Callable[[can.Message], None] | None = None,
         tamper: Callable[[str, int, can.Message], can.Message | None] | None = None,
         on_step: Callable[[int, VcuInputs, VcuOutputs, float], None] | None = None,
+        faults: Sequence[FaultSpec] = (),
+        liveness: Liveness | None = None,
     ) -> None:
         if clock not in CLOCKS:
             raise ValueError(f"clock {clock!r}: expected one of {', '.join(CLOCKS)}")
         self.cfg = cfg
-        self.bus = bus
         self.clock_mode = clock
         self.db = load_dbc()
+        self.liveness = liveness or Liveness()
+        self.faults = FaultSet(faults, bus, self.db, VCU_MESSAGES)
+        self.bus = self.faults.bus
         self.enc = Encoder(self.db)
-        self.rx = Receiver(self.db, messages=(*PLANT_MESSAGES, SYNC))
+        self.rx = Receiver(self.db, messages=(*PLANT_MESSAGES, SYNC), e2e=cfg.e2e)
+        self.held_steps = 0
         warm_up(cfg.plant.motor.efficiency_map)  # compile before the first frame, not during it
         self.vcu = build_vcu(cfg)
         self.dt = cfg.dt_s
@@ -393,7 +482,12 @@ class VcuNode:
         self._last: tuple[int, dict[str, float]] | None = None
 
     def _inputs(self, now: float) -> VcuInputs:
-        valid = self.rx.all_fresh(VCU_INPUT_MESSAGES, now)
+        """The VCU's inputs after closing the period at ``now``: the last valid values while
+        every input message is usable (some may be held), else invalid (the safe state)."""
+        self.rx.tick(now, VCU_INPUT_MESSAGES)
+        valid = all(self.rx.usable(n) for n in VCU_INPUT_MESSAGES)
+        if valid and any(self.rx.held(n) for n in VCU_INPUT_MESSAGES):
+            self.held_steps += 1
         if not valid:
             return VcuInputs(**{f: 0.0 for f in VcuInputs.__dataclass_fields__ if f != "inputs_valid"},
                              inputs_valid=False)  # fmt: skip
@@ -411,6 +505,7 @@ class VcuNode:
                 self.on_sent(msg)
 
     def _compute(self, k: int, now: float) -> dict[str, float]:
+        self.faults.at(k * self.dt)
         inp = self._inputs(now)
         t0 = time.perf_counter_ns()
         out = self.vcu.step(inp)
@@ -453,6 +548,7 @@ class VcuNode:
                 while True:
                     if self.stop.is_set():
                         raise Stopped("stop requested")
+                    self.liveness.check(self.stop)
                     msg = self.bus.recv(timeout=0.1)
                     now = clock()
                     if msg is None:
@@ -483,6 +579,7 @@ class VcuNode:
                 while True:
                     deadline = t0 + (k + 0.5) * self.dt
                     _sleep_until(deadline, clock, self.stop)
+                    self.liveness.check(self.stop)
                     start = clock()
                     self.timing.starts_s.append(start)
                     self.timing.lateness_s.append(start - deadline)
@@ -517,11 +614,14 @@ class VcuNode:
         r: dict[str, Any] = {
             "vcu_steps": self.steps,
             "vcu_safe_state_steps": self.safe_steps,
+            "vcu_held_steps": self.held_steps,
             "vcu_step_median_us": float(np.median(c)),
             "vcu_step_p99_us": float(np.percentile(c, 99)),
             "vcu_rx": self.rx.summary(),
             "vcu_rx_errors": self.rx.stats.total_errors,
+            "vcu_e2e": {n: m.to_dict() for n, m in self.rx.stats.messages.items()},
             "vcu_wall_s": wall_s,
+            **self.faults.summary("vcu"),
         }
         if self.clock_mode == "realtime":
             r.update(self.timing.summary("vcu_task"))

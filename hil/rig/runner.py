@@ -6,12 +6,14 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import math
+import os
 import signal
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -19,10 +21,11 @@ import can
 import pandas as pd
 
 from hil.can.bus import BusSpec, open_bus, parse_bus_spec, socketcan_available
+from hil.can.faults import PROCESS_KINDS, FaultSpec
 from hil.errors import HilError
 from hil.logs.recording import Recorder, RunInfo, interrupt_reason
 from hil.logs.rundir import write_json
-from hil.rig.nodes import PeerLost, PlantNode, Stopped, VcuNode
+from hil.rig.nodes import Killed, Liveness, PeerLost, PlantNode, Stopped, VcuNode
 from hil.sim.config import RunConfig
 
 if TYPE_CHECKING:
@@ -54,6 +57,85 @@ class StopOnSignal:
     def __exit__(self, *exc: object) -> None:
         for s, h in self._previous.items():
             signal.signal(s, h)
+
+
+class ProcessFaults:
+    """Carries out the process faults (kill, pause, restart) at their run times, from the
+    plant's step loop (the plant is the time master in both clocks).
+
+    ``actions`` maps (kind, target) to what to do: for two OS processes, signals to a pid; for
+    threads, the side's :class:`Liveness` (an emulated SIGKILL/SIGSTOP). Each fault fires once;
+    a pause is resumed when its duration (wall seconds) has passed."""
+
+    def __init__(self, faults: Sequence[FaultSpec],
+                 actions: dict[tuple[str, str], Callable[[], None]]) -> None:  # fmt: skip
+        self.pending = sorted(
+            (f for f in faults if f.kind in PROCESS_KINDS), key=lambda f: f.start_s
+        )
+        self.actions = actions
+        self.fired: list[dict[str, Any]] = []
+        self._resume: list[tuple[float, FaultSpec]] = []
+
+    def __call__(self, t_s: float) -> None:
+        now = time.monotonic()
+        for due, f in list(self._resume):
+            if now >= due:
+                self._resume.remove((due, f))
+                self._do("resume", f, t_s)
+        while self.pending and self.pending[0].start_s <= t_s:
+            f = self.pending.pop(0)
+            if f.kind == "pause":
+                self._resume.append((now + f.duration_s, f))
+            self._do(f.kind, f, t_s)
+
+    def _do(self, what: str, f: FaultSpec, t_s: float) -> None:
+        self.fired.append({"t_s": t_s, "fault": f.name, "action": what, "wall": time.time()})
+        log.warning("fault %s: %s %s at t = %.1f s", f.name, what, f.process, t_s)
+        action = self.actions.get((what, f.process or ""))
+        if action is not None:
+            action()
+
+    def close(self) -> None:
+        """Resume anything still paused (a run must not leave a stopped process behind)."""
+        for _, f in self._resume:
+            self._do("resume", f, math.nan)
+        self._resume.clear()
+
+
+def signal_actions(vcu_pid: int | None, faults: Sequence[FaultSpec] = ()
+                   ) -> dict[tuple[str, str], Callable[[], None]]:  # fmt: skip
+    """Process faults as signals: to the VCU process, and to this (the plant) process: SIGKILL,
+    or SIGSTOP with a helper process that sends SIGCONT after the pause."""
+
+    def send(pid: int | None, sig: int) -> Callable[[], None]:
+        def act() -> None:
+            if pid is not None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, sig)
+
+        return act
+
+    actions = {
+        ("kill", "vcu"): send(vcu_pid, signal.SIGKILL),
+        ("restart", "vcu"): send(vcu_pid, signal.SIGKILL),  # the parent starts it again
+        ("pause", "vcu"): send(vcu_pid, signal.SIGSTOP),
+        ("resume", "vcu"): send(vcu_pid, signal.SIGCONT),
+        ("kill", "plant"): send(os.getpid(), signal.SIGKILL),
+    }
+    for f in faults:
+        if f.kind == "pause" and f.process == "plant":
+            actions[("pause", "plant")] = _self_pause(f.duration_s)
+    return actions
+
+
+def _self_pause(duration_s: float) -> Callable[[], None]:
+    def act() -> None:
+        pid = os.getpid()
+        subprocess.Popen(["sh", "-c", f"sleep {duration_s:g}; kill -CONT {pid}"],
+                         start_new_session=True)  # fmt: skip
+        os.kill(pid, signal.SIGSTOP)
+
+    return act
 
 
 def resolve_bus(spec: str | None) -> tuple[BusSpec, str | None]:
@@ -105,15 +187,30 @@ def run_plant(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path, *, recor
     from hil.rerun.live import attach
 
     code, summary = EXIT_OK, {}
+    faults = list(kw.pop("faults", ()))
+    process = kw.pop("process_faults", None)
+    if process is None and any(f.kind in PROCESS_KINDS for f in faults):
+        process = ProcessFaults(faults, signal_actions(kw.pop("vcu_pid", None), faults))
+    kw.pop("vcu_pid", None)
     bus = open_bus(bus_spec, receive_own_messages=False)
+    node: PlantNode | None = None
     try:
         with _side_recording(cfg, bus_spec, clock, out, record) as info:
-            node = PlantNode(cfg, bus, clock=clock, stop=stop, on_sent=None, **kw)
+            info.options["faults"] = [f.to_dict() for f in faults]
+            node = PlantNode(cfg, bus, clock=clock, stop=stop, on_sent=None, faults=faults,
+                             on_time=process, **kw)  # fmt: skip
             live = attach(node, rerun)
             try:
-                trace, summary = node.run()
+                try:
+                    trace, summary = node.run()
+                finally:
+                    if process is not None:
+                        process.close()
+                    _write_fault_events(out, node.faults.events, process)
                 if live is not None:
                     summary.update(live.close())
+                if process is not None:
+                    summary["process_faults"] = process.fired
                 save_plant_result(out, trace, summary)
                 info.status, info.summary = "completed", summary
             except PeerLost as exc:
@@ -122,12 +219,27 @@ def run_plant(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path, *, recor
             except Stopped:
                 code, info.status, info.reason = EXIT_INTERRUPTED, "interrupted", "stopped"
                 print(f"plant: stopped at step {node.k}", file=sys.stderr)
+            except Killed:
+                code, info.status = EXIT_INTERRUPTED, "interrupted"
+                info.reason = f"killed by a process fault at step {node.k}"
             finally:
                 if live is not None:
                     live.close()
-    finally:
-        bus.shutdown()
+    finally:  # a FaultyBus also stops its bus-fault threads and shuts the bus down
+        (node.bus if node is not None else bus).shutdown()
     return code, summary
+
+
+def _write_fault_events(out: Path, events: list, process: ProcessFaults | None) -> None:
+    """faults.csv in the run folder: every frame a fault touched and every process fault."""
+    rows = [e.to_dict() for e in events]
+    if process is not None:
+        rows += [{"t_s": r["t_s"], "fault": r["fault"], "message": "", "action": r["action"],
+                  "direction": "process"} for r in process.fired]  # fmt: skip
+    if not rows:
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    pd.DataFrame(rows).sort_values("t_s", kind="stable").to_csv(out / "faults.csv", index=False)
 
 
 @contextlib.contextmanager
@@ -185,9 +297,12 @@ def run_vcu(cfg: RunConfig, bus_spec: BusSpec, clock: str, *, stop: threading.Ev
         raise HilError("hil vcu --record: needs an output folder (--out)")
     code, rep = EXIT_OK, {}
     bus = open_bus(bus_spec)
+    node: VcuNode | None = None
     try:
         with _side_recording(cfg, bus_spec, clock, out, record, run_json=False) as info:
             node = VcuNode(cfg, bus, clock=clock, stop=stop, **kw)
+            if out is not None and kw.get("faults"):
+                info.options["faults"] = [f.to_dict() for f in kw["faults"]]
             live = attach(node, rerun)
             try:
                 rep = node.run()
@@ -202,56 +317,109 @@ def run_vcu(cfg: RunConfig, bus_spec: BusSpec, clock: str, *, stop: threading.Ev
                 print(f"vcu: stopped after {node.steps} steps", file=sys.stderr)
                 code, rep = EXIT_INTERRUPTED, node.report(0.0)
                 info.status, info.reason, info.summary = "interrupted", "stopped", rep
+            except Killed:
+                code, rep = EXIT_INTERRUPTED, {}
+                info.status, info.reason = "interrupted", "killed by a process fault"
             finally:
                 if live is not None:
                     live.close()
+                if out is not None:
+                    _write_fault_events(out, node.faults.events, None)
     finally:
-        bus.shutdown()
+        (node.bus if node is not None else bus).shutdown()
     return code, rep
 
 
 def run_threads(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path, *, record: str | None = "log",
-                stop: threading.Event | None = None,
-                rerun: HilRerun | None = None) -> tuple[int, dict[str, Any]]:  # fmt: skip
-    """Both sides as threads of this process (python-can ``virtual`` bus)."""
+                stop: threading.Event | None = None, rerun: HilRerun | None = None,
+                faults: Sequence[FaultSpec] = ()) -> tuple[int, dict[str, Any]]:  # fmt: skip
+    """Both sides as threads of this process (python-can ``virtual`` bus). Message and bus
+    faults act on the plant's path; process faults are emulated on the sides' threads."""
     stop = stop or threading.Event()
     vcu_result: dict[str, Any] = {}
+    side: dict[str, Any] = {"restarts": 0}
 
-    def vcu_thread() -> None:
-        code, rep = run_vcu(cfg, bus_spec, clock, stop=stop, rerun=rerun)
-        vcu_result.update(rep, vcu_exit=code)
+    def start_vcu() -> None:
+        lv = Liveness()
 
-    t = threading.Thread(target=vcu_thread, name="vcu", daemon=True)
-    t.start()
-    code, summary = run_plant(cfg, bus_spec, clock, out, record=record, stop=stop, rerun=rerun)
+        def body() -> None:
+            code, rep = run_vcu(cfg, bus_spec, clock, stop=stop, rerun=rerun, liveness=lv)
+            if rep or "vcu_exit" not in vcu_result:
+                vcu_result.update(rep, vcu_exit=code)
+
+        t = threading.Thread(target=body, name="vcu", daemon=True)
+        side.update(thread=t, liveness=lv)
+        t.start()
+
+    def restart() -> None:
+        side["liveness"].killed.set()
+        side["thread"].join(timeout=5)
+        side["restarts"] += 1
+        start_vcu()
+
+    plant_lv = Liveness()
+
+    def pause_plant(f: FaultSpec) -> Callable[[], None]:
+        def act() -> None:
+            plant_lv.frozen.set()
+            threading.Timer(f.duration_s, plant_lv.frozen.clear).start()
+
+        return act
+
+    start_vcu()
+    actions: dict[tuple[str, str], Callable[[], None]] = {
+        ("kill", "vcu"): lambda: side["liveness"].killed.set(),
+        ("pause", "vcu"): lambda: side["liveness"].frozen.set(),
+        ("resume", "vcu"): lambda: side["liveness"].frozen.clear(),
+        ("restart", "vcu"): restart,
+        ("kill", "plant"): plant_lv.killed.set,
+    }
+    for f in faults:
+        if f.kind == "pause" and f.process == "plant":
+            actions[("pause", "plant")] = pause_plant(f)
+    process = ProcessFaults(faults, actions)
+    code, summary = run_plant(cfg, bus_spec, clock, out, record=record, stop=stop, rerun=rerun,
+                              faults=faults, process_faults=process, liveness=plant_lv)  # fmt: skip
     if code != EXIT_OK:
         stop.set()
-    t.join(timeout=10)
+    side["thread"].join(timeout=10)
     summary.update(vcu_result)
+    if side["restarts"]:
+        summary["vcu_restarts"] = side["restarts"]
     if summary:
         write_json(out / "summary.json", summary)
     return code, summary
 
 
 def run_processes(argv_common: list[str], bus_spec: BusSpec, clock: str, out: Path, *,
-                  record: str | None, stop: threading.Event,
-                  rerun: HilRerun | None = None) -> tuple[int, dict[str, Any]]:  # fmt: skip
+                  record: str | None, stop: threading.Event, rerun: HilRerun | None = None,
+                  faults: Sequence[FaultSpec] = ()) -> tuple[int, dict[str, Any]]:  # fmt: skip
     """Plant and VCU as two OS processes (``hil plant`` / ``hil vcu``); waits for both.
 
     If one side exits with a fault, the other notices through its own timeout; if the user
-    interrupts, both get SIGTERM."""
+    interrupts, both get SIGTERM. Faults go to the plant process (``--fault``), which applies
+    message and bus faults on its path and signals the VCU's pid for process faults; a VCU
+    killed by a ``restart`` fault is started again here. A plant that died by a signal leaves
+    run.json marked interrupted with the reason."""
     bus = f"{bus_spec.interface}:{bus_spec.channel}"
     base = [sys.executable, "-m", "hil.cli"]
     vcu_out = out / "vcu.json"
     rr_argv = {s: rerun.child_argv(s) if rerun is not None else [] for s in ("plant", "vcu")}
-    vcu = subprocess.Popen([*base, "vcu", "--bus", bus, "--clock", clock, "--report", str(vcu_out),
-                            *argv_common, *rr_argv["vcu"]])  # fmt: skip
+    vcu_cmd = [*base, "vcu", "--bus", bus, "--clock", clock, "--report", str(vcu_out),
+               *argv_common, *rr_argv["vcu"]]  # fmt: skip
+    vcu = subprocess.Popen(vcu_cmd)
     plant_cmd = [*base, "plant", "--bus", bus, "--clock", clock, "--out", str(out), *argv_common,
                  *rr_argv["plant"]]  # fmt: skip
     if record:
         plant_cmd += ["--record", record]
+    for f in faults:
+        plant_cmd += ["--fault", f.name]
+    if any(f.kind in PROCESS_KINDS for f in faults):
+        plant_cmd += ["--vcu-pid", str(vcu.pid)]
     plant = subprocess.Popen(plant_cmd)
     procs = {"plant": plant, "vcu": vcu}
+    restarts_left = sum(1 for f in faults if f.kind == "restart")
+    restarts = 0
     try:
         while any(p.poll() is None for p in procs.values()):
             if stop.is_set():
@@ -261,6 +429,11 @@ def run_processes(argv_common: list[str], bus_spec: BusSpec, clock: str, out: Pa
                 for p in procs.values():
                     p.wait(timeout=15)
                 break
+            if restarts_left and vcu.poll() == -signal.SIGKILL and plant.poll() is None:
+                restarts_left -= 1
+                restarts += 1
+                log.warning("restarting the VCU process (restart fault)")
+                vcu = procs["vcu"] = subprocess.Popen(vcu_cmd)
             time.sleep(0.05)
     finally:
         for p in procs.values():
@@ -273,12 +446,36 @@ def run_processes(argv_common: list[str], bus_spec: BusSpec, clock: str, out: Pa
     if vcu_out.is_file():
         summary.update(json.loads(vcu_out.read_text()))
     summary.update(plant_exit=codes["plant"], vcu_exit=codes["vcu"])
+    if restarts:
+        summary["vcu_restarts"] = restarts
+    for name, rc in codes.items():
+        if rc is not None and rc < 0:
+            why = f"{name} process killed by {signal.Signals(-rc).name}"
+            print(f"hil run: {why}", file=sys.stderr)
+            if name == "plant":
+                _mark_interrupted(out, why)
     if summary:
         write_json(out / "summary.json", summary)
     code = codes["plant"] or codes["vcu"]
+    if code is not None and code < 0:
+        code = EXIT_PEER_LOST
     if stop.is_set() and code == 0:
         code = EXIT_INTERRUPTED
     return code, summary
+
+
+def _mark_interrupted(out: Path, reason: str) -> None:
+    """run.json of a side that could not write its own end (killed): interrupted, why."""
+    path = out / "run.json"
+    if not path.is_file():
+        return
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return
+    if doc.get("status") == "running":
+        doc.update(status="interrupted", reason=reason)
+        write_json(path, doc)
 
 
 def check_bus_usable(spec: BusSpec) -> None:

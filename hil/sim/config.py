@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from hil.can.supervision import E2EParams
 from hil.errors import HilError
 from hil.sim.data_io import DATA_DIR, load_cycle, load_efficiency_map, load_torque_limits
 from plant.battery import BatteryParams
@@ -44,6 +45,8 @@ class RunConfig:
     #: The ``{"section.key": value}`` applied to the TOML at ``source`` (run.json records them,
     #: so a replay rebuilds this configuration).
     overrides: dict[str, Any] = field(default_factory=dict)
+    #: E2E supervision of every receiver ([e2e]: AUTOSAR profile check and state machine)
+    e2e: E2EParams = field(default_factory=E2EParams)
 
     @property
     def dt_s(self) -> float:
@@ -282,8 +285,14 @@ def build_config(
         raise HilError(
             f"config cycle.cap_method: unknown {method!r}, expected clip or keep-distance"
         )
+    e2e_sec = raw.get("e2e", {})
+    known = {f.name for f in fields(E2EParams)}
+    if not isinstance(e2e_sec, dict) or set(e2e_sec) - known:
+        bad = sorted(set(e2e_sec) - known) if isinstance(e2e_sec, dict) else [repr(e2e_sec)]
+        raise HilError(f"config [e2e]: unknown {', '.join(bad)} (expected {', '.join(sorted(known))})")
+    e2e = _build(E2EParams, e2e_sec, "e2e", {k: NONNEG for k in known})
     return RunConfig(raw, source, plant, vcu, strategy, soc0, str(cyc.get("name", "nedc")),
-                     cap_v, method, dict(overrides or {}))  # fmt: skip
+                     cap_v, method, dict(overrides or {}), e2e)  # fmt: skip
 
 
 def vcu_calibration(
