@@ -629,6 +629,11 @@ class FaultSet:
             validate_faults(self.specs, db)
         self.bus: can.BusABC = self.faulty or bus
 
+    @property
+    def time_s(self) -> float:
+        """The run time of the current step."""
+        return self._t_s
+
     def at(self, t_s: float) -> None:
         """The run time of the step about to be played."""
         self._t_s = t_s

@@ -43,6 +43,8 @@ VCU_INPUT_MESSAGES = ("DYNO_Driver", "MCU1_Status", "MCU1_Limits", "MCU2_Status"
 STEP_ECHO = {"VCU_TorqueCmd": "torque_cmd_step", "VCU_BrakeCmd": "brake_cmd_step",
              "VCU_Status": None, "VCU_Demand": "status_step"}  # fmt: skip
 RUN, END = 0, 1
+#: changes of the VCU's E2E view kept per run (a bound for soak runs)
+E2E_EVENTS_MAX = 10_000
 
 
 class PeerLost(Exception):  # noqa: N818 - a run outcome
@@ -465,6 +467,8 @@ class VcuNode:
         self.enc = Encoder(self.db)
         self.rx = Receiver(self.db, messages=(*PLANT_MESSAGES, SYNC), e2e=cfg.e2e)
         self.held_steps = 0
+        self.e2e_events: list[dict[str, Any]] = []
+        self._e2e_view: dict[str, tuple] = {}
         warm_up(cfg.plant.motor.efficiency_map)  # compile before the first frame, not during it
         self.vcu = build_vcu(cfg)
         self.dt = cfg.dt_s
@@ -485,6 +489,7 @@ class VcuNode:
         """The VCU's inputs after closing the period at ``now``: the last valid values while
         every input message is usable (some may be held), else invalid (the safe state)."""
         self.rx.tick(now, VCU_INPUT_MESSAGES)
+        self._note_e2e(now)
         valid = all(self.rx.usable(n) for n in VCU_INPUT_MESSAGES)
         if valid and any(self.rx.held(n) for n in VCU_INPUT_MESSAGES):
             self.held_steps += 1
@@ -503,6 +508,17 @@ class VcuNode:
             self.bus.send(msg)
             if self.on_sent is not None:
                 self.on_sent(msg)
+
+    def _note_e2e(self, now: float) -> None:
+        """Keep each change of an input message's E2E view (state, period status, usable), at
+        the step's run time: where a fault campaign reads detection and recovery times."""
+        t = self.faults.time_s
+        for n in VCU_INPUT_MESSAGES:
+            view = (int(self.rx.e2e_state(n)), self.rx.period_status(n).name, self.rx.usable(n))
+            if self._e2e_view.get(n) != view and len(self.e2e_events) < E2E_EVENTS_MAX:
+                self.e2e_events.append({"t_s": t, "message": n, "state": view[0],
+                                        "status": view[1], "usable": view[2]})  # fmt: skip
+            self._e2e_view[n] = view
 
     def _compute(self, k: int, now: float) -> dict[str, float]:
         self.faults.at(k * self.dt)
@@ -620,6 +636,7 @@ class VcuNode:
             "vcu_rx": self.rx.summary(),
             "vcu_rx_errors": self.rx.stats.total_errors,
             "vcu_e2e": {n: m.to_dict() for n, m in self.rx.stats.messages.items()},
+            "vcu_e2e_events": self.e2e_events,
             "vcu_wall_s": wall_s,
             **self.faults.summary("vcu"),
         }
