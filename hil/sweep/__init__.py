@@ -1,0 +1,1 @@
+"""Sweeps and calibration at scale: specs, the case function, engines, results and reports."""
