@@ -245,8 +245,10 @@ def summarize(
         "torque_limited_s": float(lim.sum() * dt),
         "speed_limited_s": float(fast.sum() * dt),
         "single_dual_switches": count_switches(trace),
-        "vcu_compute_median_us": float(np.nanmedian(comp) if np.isfinite(comp).any() else math.nan),
-        "vcu_compute_p99_us": float(np.nanpercentile(comp, 99) if np.isfinite(comp).any() else math.nan),
+        "vcu_compute_median_us": float(np.nanmedian(comp) if np.isfinite(comp).any() else np.nan),
+        "vcu_compute_p99_us": float(
+            np.nanpercentile(comp, 99) if np.isfinite(comp).any() else np.nan
+        ),
         "compute_s_per_sim_s": float(np.nansum(comp) / 1e6 / sim_s),
         "wall_s": float(wall_s),
     }
