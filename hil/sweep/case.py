@@ -119,7 +119,8 @@ def _run_hil(cfg: RunConfig, cycle: Cycle, case: Case) -> dict[str, Any]:
             path.write_text(
                 "time_s,speed_kmh\n"
                 + "\n".join(
-                    f"{t!r},{v!r}" for t, v in zip(cycle.time_s, cycle.speed_kmh, strict=True)
+                    f"{float(t)!r},{float(v)!r}"
+                    for t, v in zip(cycle.time_s, cycle.speed_kmh, strict=True)
                 )
             )
             cfg = cfg.with_overrides({"cycle.name": str(path), "cycle.speed_cap_kmh": 0.0})

@@ -259,6 +259,19 @@ def _named(params: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def make_case(index: int, params: dict[str, Any], sweep_seed: int = 0) -> Case:
+    """A case from its parameters (spec names: shorthands, row names, ``--set`` paths); its
+    strategy seed is derived from the sweep seed and its key unless it sets ``strategy.seed``."""
+    named = _named(params)
+    key = _canonical(named)
+    ov = _resolve(named)
+    seed = ov.get("strategy.seed")
+    if seed is None:
+        seed = case_seed(sweep_seed, key)
+        ov["strategy.seed"] = seed
+    return Case(index, key, named, ov, int(seed))
+
+
 def expand(spec: SweepSpec) -> list[Case]:
     """Every case of the sweep in a fixed order; duplicate cases are kept once."""
     cases: list[Case] = []
@@ -273,17 +286,10 @@ def expand(spec: SweepSpec) -> list[Case]:
             point = dict(zip((k for k, _ in axes), combo, strict=True))
             for entry in listed:
                 for sample in rnd:
-                    params = _named({**base, **point, **entry, **sample})
-                    key = _canonical(params)
-                    if key in seen:
-                        continue
-                    seen.add(key)
-                    ov = _resolve(params)
-                    seed = ov.get("strategy.seed")
-                    if seed is None:
-                        seed = case_seed(spec.seed, key)
-                        ov["strategy.seed"] = seed
-                    cases.append(Case(len(cases), key, params, ov, int(seed)))
+                    case = make_case(len(cases), {**base, **point, **entry, **sample}, spec.seed)
+                    if case.key not in seen:
+                        seen.add(case.key)
+                        cases.append(case)
     if not cases:
         raise HilError(f"sweep {spec.name}: no cases")
     return cases
