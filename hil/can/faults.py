@@ -617,14 +617,15 @@ class FaultSet:
 
     def __init__(self, faults: Sequence[FaultSpec], bus: can.BusABC,
                  db: cantools.database.Database, own: Iterable[str],
-                 on_consumed: Callable[[can.Message], None] | None = None) -> None:  # fmt: skip
+                 on_consumed: Callable[[can.Message], None] | None = None,
+                 seen: Callable[[can.Message], None] | None = None) -> None:  # fmt: skip
         self.specs = list(faults)
         self._t_s = 0.0
         wire = [f for f in self.specs if f.kind not in PROCESS_KINDS]
         self.faulty: FaultyBus | None = None
         if wire:
             self.faulty = FaultyBus(bus, wire, db, own=own, clock=lambda: self._t_s,
-                                    on_consumed=on_consumed)  # fmt: skip
+                                    on_consumed=on_consumed, seen=seen)  # fmt: skip
         else:
             validate_faults(self.specs, db)
         self.bus: can.BusABC = self.faulty or bus

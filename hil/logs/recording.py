@@ -104,7 +104,8 @@ def _normalise_format(fmt: str) -> str:
 
 
 class Recorder(can.Listener):
-    """A python-can Listener that writes every frame to ``<run_dir>/bus.<ext>``, flushing often.
+    """A python-can Listener that writes every frame to ``<run_dir>/<name>.<ext>`` (``bus``),
+    flushing often.
 
     Use as a Notifier listener or call it directly with each frame (sent frames too: a bus does
     not echo its own frames). Thread-safe. Frames without a timestamp (0 or None) are stamped
@@ -120,6 +121,7 @@ class Recorder(can.Listener):
         flush_interval_s: float = 0.5,
         journal: bool | None = None,
         fsync_on_stop: bool = True,
+        name: str = "bus",
     ) -> None:
         if flush_every < 1:
             raise HilError(f"Recorder flush_every must be >= 1, got {flush_every}")
@@ -127,7 +129,7 @@ class Recorder(can.Listener):
             raise HilError(f"Recorder flush_interval_s must be > 0, got {flush_interval_s}")
         self.run_dir = Path(run_dir)
         self.suffix = _normalise_format(fmt)
-        self.path = self.run_dir / f"bus{self.suffix}"
+        self.path = self.run_dir / f"{name}{self.suffix}"
         self.flush_every = int(flush_every)
         self.flush_interval_s = float(flush_interval_s)
         self.fsync_on_stop = fsync_on_stop
@@ -140,7 +142,7 @@ class Recorder(can.Listener):
         self._open(self.path, self.suffix)
         self.journal_path: Path | None = None
         if journal:
-            self.journal_path = self.run_dir / "bus.log"
+            self.journal_path = self.run_dir / f"{name}.log"
             self._open(self.journal_path, ".log")
         #: frames received / frames handed to the OS by the last flush
         self.frames = 0

@@ -144,6 +144,7 @@ class PlantNode:
         faults: Sequence[FaultSpec] = (),
         on_time: Callable[[float], None] | None = None,
         liveness: Liveness | None = None,
+        rx_seen: Callable[[can.Message], None] | None = None,
     ) -> None:
         if clock not in CLOCKS:
             raise ValueError(f"clock {clock!r}: expected one of {', '.join(CLOCKS)}")
@@ -153,7 +154,8 @@ class PlantNode:
         #: called with the run time before each step (the runner's process faults)
         self.on_time = on_time
         self.liveness = liveness or Liveness()
-        self.faults = FaultSet(faults, bus, self.db, (*PLANT_MESSAGES, SYNC), self._swallowed)
+        self.faults = FaultSet(faults, bus, self.db, (*PLANT_MESSAGES, SYNC), self._swallowed,
+                               seen=rx_seen)  # fmt: skip
         self.bus = self.faults.bus
         self.enc = Encoder(self.db)
         self.rx = Receiver(self.db, messages=VCU_MESSAGES, e2e=cfg.e2e)

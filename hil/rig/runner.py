@@ -20,12 +20,18 @@ from typing import TYPE_CHECKING, Any
 import can
 import pandas as pd
 
-from hil.can.bus import BusSpec, open_bus, parse_bus_spec, socketcan_available
+from hil.can.bus import (
+    BusSpec,
+    open_bus,
+    parse_bus_spec,
+    resolve_bus_spec,
+    socketcan_available,
+)
 from hil.can.faults import PROCESS_KINDS, FaultSpec
 from hil.errors import HilError
 from hil.logs.recording import Recorder, RunInfo, interrupt_reason
 from hil.logs.rundir import write_json
-from hil.rig.nodes import Killed, Liveness, PeerLost, PlantNode, Stopped, VcuNode
+from hil.rig.nodes import VCU_MESSAGES, Killed, Liveness, PeerLost, PlantNode, Stopped, VcuNode
 from hil.sim.config import RunConfig
 
 if TYPE_CHECKING:
@@ -138,15 +144,18 @@ def _self_pause(duration_s: float) -> Callable[[], None]:
     return act
 
 
-def resolve_bus(spec: str | None) -> tuple[BusSpec, str | None]:
+def resolve_bus(spec: str | BusSpec | None, **options: Any) -> tuple[BusSpec, str | None]:
     """The bus to use and a notice when falling back to the virtual bus.
 
-    No spec: socketcan vcan0 where the kernel offers it, else ``virtual:hil`` with a notice."""
-    if spec:
-        return parse_bus_spec(spec), None
+    No spec: python-can's configuration if it names an interface, else socketcan vcan0 where
+    the kernel offers it, else ``virtual:hil`` with a notice. ``options``: bitrate, fd,
+    data_bitrate, kwargs (see :func:`hil.can.bus.parse_bus_spec`)."""
+    chosen = resolve_bus_spec(spec, None, **options)
+    if chosen is not None:
+        return chosen, None
     if socketcan_available("vcan0"):
-        return parse_bus_spec("socketcan:vcan0"), None
-    return parse_bus_spec("virtual:hil"), (
+        return parse_bus_spec("socketcan:vcan0", **options), None
+    return parse_bus_spec("virtual:hil", **options), (
         "notice: no SocketCAN vcan0 on this machine; using python-can's virtual bus "
         "(plant and VCU as threads in one process)"
     )
@@ -161,7 +170,8 @@ def _run_info(cfg: RunConfig, out: Path, clock: str, bus: BusSpec, rec: Recorder
         powertrain=cfg.plant.powertrain,
         options={
             "clock": clock,
-            "bus": f"{bus.interface}:{bus.channel}",
+            "bus": str(bus),
+            **({"bus_options": bus.argv()[2:]} if bus.argv()[2:] else {}),
             "config": cfg.source,
             "regen": cfg.vcu.regen_enabled,
             "soc0": cfg.soc0,
@@ -197,8 +207,14 @@ def run_plant(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path, *, recor
     try:
         with _side_recording(cfg, bus_spec, clock, out, record) as info:
             info.options["faults"] = [f.to_dict() for f in faults]
+            # What the plant's receivers saw, when faults act on frames on their way in: the
+            # bus log has the wire (what the VCU sent and received), plant-rx.log the rest.
+            seen = None
+            if record and any(f.message in VCU_MESSAGES for f in faults):
+                seen = Recorder(out, "log", name="plant-rx")
+                info.options["plant_rx_log"] = seen.path.name
             node = PlantNode(cfg, bus, clock=clock, stop=stop, on_sent=None, faults=faults,
-                             on_time=process, **kw)  # fmt: skip
+                             on_time=process, rx_seen=seen, **kw)  # fmt: skip
             live = attach(node, rerun)
             try:
                 try:
@@ -206,6 +222,8 @@ def run_plant(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path, *, recor
                 finally:
                     if process is not None:
                         process.close()
+                    if seen is not None:
+                        seen.stop()
                     _write_fault_events(out, node.faults.events, process)
                 if live is not None:
                     summary.update(live.close())
@@ -401,14 +419,14 @@ def run_processes(argv_common: list[str], bus_spec: BusSpec, clock: str, out: Pa
     message and bus faults on its path and signals the VCU's pid for process faults; a VCU
     killed by a ``restart`` fault is started again here. A plant that died by a signal leaves
     run.json marked interrupted with the reason."""
-    bus = f"{bus_spec.interface}:{bus_spec.channel}"
+    bus = bus_spec.argv()  # --bus SPEC and its options (bitrate, FD, driver keywords)
     base = [sys.executable, "-m", "hil.cli"]
     vcu_out = out / "vcu.json"
     rr_argv = {s: rerun.child_argv(s) if rerun is not None else [] for s in ("plant", "vcu")}
-    vcu_cmd = [*base, "vcu", "--bus", bus, "--clock", clock, "--report", str(vcu_out),
+    vcu_cmd = [*base, "vcu", *bus, "--clock", clock, "--report", str(vcu_out),
                *argv_common, *rr_argv["vcu"]]  # fmt: skip
     vcu = subprocess.Popen(vcu_cmd)
-    plant_cmd = [*base, "plant", "--bus", bus, "--clock", clock, "--out", str(out), *argv_common,
+    plant_cmd = [*base, "plant", *bus, "--clock", clock, "--out", str(out), *argv_common,
                  *rr_argv["plant"]]  # fmt: skip
     if record:
         plant_cmd += ["--record", record]
@@ -479,9 +497,13 @@ def _mark_interrupted(out: Path, reason: str) -> None:
 
 
 def check_bus_usable(spec: BusSpec) -> None:
-    """A clear error before starting processes on a socketcan interface that is not there."""
-    if spec.interface == "socketcan" and not socketcan_available(spec.channel):
+    """A clear error before starting processes on a bus that cannot be opened: a socketcan
+    interface that is not there, or (any interface but virtual) one whose driver, library or
+    device is missing (opened once and closed)."""
+    if spec.interface == "socketcan" and not socketcan_available(spec.channel or ""):
         raise HilError(
             f"socketcan interface {spec.channel} is not available on this machine "
             "(create it with `hil vcan up`, needs root and a kernel with vcan; or use virtual:<name>)"
         )
+    if spec.interface not in ("socketcan", "virtual"):
+        open_bus(spec).shutdown()  # HilError naming the interface if it cannot be opened
