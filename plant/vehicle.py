@@ -21,6 +21,9 @@ class VehicleParams:
     rotary_mass_coefficient: float
     final_drive_ratio: float
     transmission_efficiency: float
+    #: eta_t when regenerating: "loss" (a loss both ways, T i / (eta_t r)) or "eq3" (the
+    #: paper's eq. 3 literally, T i eta_t / r in both directions: the reducer gains in regen)
+    regen_transmission: str = "loss"
 
     @property
     def effective_mass_kg(self) -> float:
@@ -41,9 +44,10 @@ class VehicleParams:
         return aero + roll + climb if speed_mps > 0.0 else climb
 
     def wheel_force_n(self, motor_torque_nm: float) -> float:
-        """Tractive force of one motor at the wheels: x eta_t when driving, / eta_t when regenerating."""
+        """Tractive force of one motor at the wheels: x eta_t when driving, / eta_t when
+        regenerating (x eta_t with ``regen_transmission = "eq3"``)."""
         g = self.final_drive_ratio / self.wheel_radius_m
-        if motor_torque_nm >= 0.0:
+        if motor_torque_nm >= 0.0 or self.regen_transmission == "eq3":
             return motor_torque_nm * g * self.transmission_efficiency
         return motor_torque_nm * g / self.transmission_efficiency
 

@@ -31,6 +31,7 @@ class VcuCalibration:
     hydraulic_only_decel_mps2: float  # above this demanded deceleration, hydraulic only
     efficiency_map: EfficiencyMap
     envelope: TorqueEnvelope  # one motor's; its max_speed_rpm holds for both motors
+    regen_transmission: str = "loss"  # "eq3": eta_t multiplies in regen too (the plant's switch)
 
 
 @dataclass(frozen=True)
@@ -60,15 +61,18 @@ class Vcu:
         self.strategy = strategy
         self._regen_inhibit = False
         c = params.calibration
-        self._wheel_per_motor = c.final_drive_ratio / c.transmission_efficiency  # regen: T_w/T_m
+        eta = c.transmission_efficiency
+        # regen: wheel torque per motor torque (/ eta_t: a loss; x eta_t: eq. 3 literally)
+        self._wheel_per_motor = c.final_drive_ratio * (eta if c.regen_transmission == "eq3" else 1 / eta)
         self._rad_s_per_rpm = math.pi / 30.0
+        self._n_max_rpm = params.motor_max_speed_rpm
 
     # -- inputs -------------------------------------------------------------------------------
     def speed_limited(self, inp: VcuInputs) -> VcuInputs:
         """The inputs with zero drive and regen torque available on a motor at or above its
         maximum speed, whatever its MCU reports: the VCU keeps the limit itself, so nothing it
         demands, optimises over or commands needs torque there."""
-        n_max = self.p.motor_max_speed_rpm
+        n_max = self._n_max_rpm
         over1 = abs(inp.em1_speed_rpm) >= n_max
         over2 = abs(inp.em2_speed_rpm) >= n_max
         if not (over1 or over2):

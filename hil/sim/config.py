@@ -176,13 +176,18 @@ def build_config(
     soc0 = _num(sim, "simulation", "soc_initial", 0.0, 1.0)
 
     veh_sec = _section(raw, "vehicle")
+    regen_tr = veh_sec.get("regen_transmission", "loss")
+    if regen_tr not in ("loss", "eq3"):
+        raise HilError(f"config vehicle.regen_transmission: unknown {regen_tr!r}, expected loss or eq3")
     vehicle = VehicleParams(
         **{
             f.name: _num(
                 veh_sec, "vehicle", f.name, *_veh_range(f.name)[:2], lo_open=_veh_range(f.name)[2]
             )
             for f in fields(VehicleParams)
-        }
+            if f.name != "regen_transmission"
+        },
+        regen_transmission=regen_tr,
     )
     mot = _section(raw, "motor")
     base = load_efficiency_map(str(mot.get("efficiency_map", "")))
@@ -311,6 +316,7 @@ def vcu_calibration(
         hydraulic_only_decel_mps2=brakes.hydraulic_only_decel_mps2,
         efficiency_map=motor.efficiency_map,
         envelope=motor.envelope,
+        regen_transmission=vehicle.regen_transmission,
     )
 
 
