@@ -61,9 +61,11 @@ class Vcu:
         self.strategy = strategy
         self._regen_inhibit = False
         c = params.calibration
-        eta = c.transmission_efficiency
         # regen: wheel torque per motor torque (/ eta_t: a loss; x eta_t: eq. 3 literally)
-        self._wheel_per_motor = c.final_drive_ratio * (eta if c.regen_transmission == "eq3" else 1 / eta)
+        if c.regen_transmission == "eq3":
+            self._wheel_per_motor = c.final_drive_ratio * c.transmission_efficiency
+        else:
+            self._wheel_per_motor = c.final_drive_ratio / c.transmission_efficiency
         self._rad_s_per_rpm = math.pi / 30.0
         self._n_max_rpm = params.motor_max_speed_rpm
 

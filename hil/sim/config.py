@@ -178,7 +178,9 @@ def build_config(
     veh_sec = _section(raw, "vehicle")
     regen_tr = veh_sec.get("regen_transmission", "loss")
     if regen_tr not in ("loss", "eq3"):
-        raise HilError(f"config vehicle.regen_transmission: unknown {regen_tr!r}, expected loss or eq3")
+        raise HilError(
+            f"config vehicle.regen_transmission: unknown {regen_tr!r}, expected loss or eq3"
+        )
     vehicle = VehicleParams(
         **{
             f.name: _num(
