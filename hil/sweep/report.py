@@ -4,7 +4,8 @@ heat map for two, and (``[report] x``/``y``) a scatter of any two columns.
 ``[report]`` in the spec: ``metric`` (default ``consumption_kwh_per_100km``), ``baseline``
 (a table of parameter values picking the reference cases, e.g. ``{row = "optimal"}``) with
 ``match`` (the parameters a case shares with its reference, default the cycle): adds
-``gap_pct``, the metric's gap to its reference in %.
+``gap_pct``, the metric's gap to its reference in %; ``show``: the column the summary and
+plots show (default: the metric); ``x``, ``y`` and ``by``: a scatter.
 """
 
 from __future__ import annotations
@@ -64,7 +65,8 @@ def _numeric_axes(table: pd.DataFrame, axes: list[str]) -> list[str]:
 def summary_table(table: pd.DataFrame, axes: list[str], metric: str) -> pd.DataFrame:
     """Mean (and spread over replicates) of the metric per combination of the varied axes."""
     keys = [a for a in axes if a != "replicate"]
-    cols = [metric, *(c for c in ("gap_pct", "motor_loss_kwh", "vcu_compute_median_us")
+    cols = [metric, *(c for c in ("gap_pct", DEFAULT_METRIC, "motor_loss_kwh",
+                                  "vcu_compute_median_us")
                       if c in table and c != metric)]  # fmt: skip
     if not keys:
         return table[cols].agg(["mean", "std", "min", "max"]).T
@@ -177,8 +179,9 @@ def write_report(table: pd.DataFrame, spec: SweepSpec, cases: list[Case], out: P
     metric = rep.get("metric", DEFAULT_METRIC)
     params = param_columns(cases)
     table = add_gap(table, rep, metric)
+    show = rep.get("show", metric)  # the column the summary and plots show (e.g. gap_pct)
     axes = varied(table, params)
-    summary = summary_table(table, axes, metric)
+    summary = summary_table(table, axes, show)
     num = _numeric_axes(table, axes)
     lines = [f"# Sweep {spec.name}", "",
              f"{len(table)} of {len(cases)} cases ({spec.mode}; spec {spec.source}; sweep seed "
@@ -188,13 +191,13 @@ def write_report(table: pd.DataFrame, spec: SweepSpec, cases: list[Case], out: P
         lines.append(f"Each cycle's first {spec.max_duration_s:g} s only.")
     if run_info:
         lines.append(", ".join(f"{k}: {v}" for k, v in run_info.items()))
-    lines += ["", f"Varied: {', '.join(axes) or 'nothing'}; metric `{metric}`.", ""]
+    lines += ["", f"Varied: {', '.join(axes) or 'nothing'}; metric `{show}`.", ""]
     plots: list[Path] = []
     if len(table) and num:
         if len(num) == 1:
-            plots.append(plot_lines(table, num[0], metric, out / "lines.png"))
+            plots.append(plot_lines(table, num[0], show, out / "lines.png"))
         else:
-            plots.append(plot_heatmaps(table, num[0], num[1], metric, out / "heatmap.png"))
+            plots.append(plot_heatmaps(table, num[0], num[1], show, out / "heatmap.png"))
     if len(table) and rep.get("x") and rep.get("y"):
         by = [a for a in rep.get("by", []) if a in table]
         plots.append(plot_scatter(table, rep["x"], rep["y"], by, out / "scatter.png"))
