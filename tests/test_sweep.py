@@ -239,3 +239,25 @@ def test_calibration_reports_evaluations_and_beats_the_paper_value(method: str, 
         total += simulate(cfg, truncate(cfg.cycle(), 300.0)).summary["battery_energy_kwh"]
     assert cal.energy_kwh == pytest.approx(total, rel=1e-12)
     assert cal.energy_kwh < cal.references["paper GA"][1]
+
+
+def test_offset_budget_ranks_variants_against_the_paper() -> None:
+    """Deviation from the paper's Table 5 cell, saving over single, change from the baseline."""
+    from hil.validate.offset_budget import table5_view, variant_scores
+
+    paper = {"nedc": (20.29, 18.15, 18.05, 17.88), "wltc": (23.16, 20.65, 20.54, 20.34)}
+    rows = []
+    for label, scale in (("baseline", 1.06), ("closer", 1.01)):
+        for cyc, vals in paper.items():
+            for row, p in zip(("single", "even", "rule", "anlpso"), vals, strict=True):
+                params = {"cycle.name": cyc, "row": row, "label": label}
+                rows.append({"case_key": json.dumps(params, sort_keys=True), "cycle.name": cyc,
+                             "row": row, "consumption_kwh_per_100km": p * scale})  # fmt: skip
+    view = table5_view(pd.DataFrame(rows))
+    assert view["dev_pct"].round(9).tolist() == [6.0] * 8 + [1.0] * 8
+    sc = variant_scores(view).set_index("variant")
+    assert list(sc.index) == ["closer", "baseline"]
+    assert sc.loc["closer", "mean_abs_dev_pct"] == pytest.approx(1.0)
+    # a common scale leaves the saving where the paper has it
+    assert sc.loc["closer", "saving nedc/anlpso"] == pytest.approx((20.29 - 17.88) / 20.29 * 100)
+    assert sc.loc["closer", "d wltc/even"] == pytest.approx(20.65 * (1.01 - 1.06))

@@ -78,8 +78,9 @@ def run(args: argparse.Namespace) -> int:
                     progress=not args.quiet and sys.stderr.isatty(), fresh=args.fresh,
                     limit=args.limit)  # fmt: skip
     cases = expand(spec)
-    info = {"engine": res.engine, "workers": res.workers}
+    info: dict[str, object] = {"cases run now": res.n_run, "found done": res.n_skipped}
     if res.n_run:
+        info.update(engine=res.engine, workers=res.workers)
         info["cases/s"] = f"{res.n_run / res.elapsed_s:.2f}" if res.elapsed_s else "-"
     report, _ = write_report(res.table, spec, cases, out, run_info=info)
     extra = ""
@@ -88,8 +89,9 @@ def run(args: argparse.Namespace) -> int:
 
         extra = f"\n  offset budget: {write_offset_report(res.table, out)}"
     missing = res.n_cases - len(res.table)
+    how = (f" ({res.engine}, {res.workers} workers, {res.elapsed_s:.1f} s + {res.warm_s:.1f} s "
+           "warm-up)" if res.n_run else "")  # fmt: skip
     print(f"hil sweep {spec.name}: {res.n_run} run, {res.n_skipped} already done, "
-          f"{missing} missing, of {res.n_cases} cases ({res.engine}, {res.workers} workers, "
-          f"{res.elapsed_s:.1f} s + {res.warm_s:.1f} s warm-up)")  # fmt: skip
+          f"{missing} missing, of {res.n_cases} cases{how}")  # fmt: skip
     print(f"  table: {out / 'results.parquet'}\n  report: {report}{extra}")
     return 0 if missing == 0 or args.limit else 1

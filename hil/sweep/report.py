@@ -58,13 +58,15 @@ def add_gap(table: pd.DataFrame, report: dict[str, Any], metric: str) -> pd.Data
 
 
 def _numeric_axes(table: pd.DataFrame, axes: list[str]) -> list[str]:
+    """Varied numbers that every case sets (a grid axis; not a list entry's own override)."""
     return [a for a in axes if a not in CATEGORICAL and a != "replicate"
-            and pd.api.types.is_numeric_dtype(table[a])]  # fmt: skip
+            and pd.api.types.is_numeric_dtype(table[a]) and table[a].notna().all()]  # fmt: skip
 
 
 def summary_table(table: pd.DataFrame, axes: list[str], metric: str) -> pd.DataFrame:
     """Mean (and spread over replicates) of the metric per combination of the varied axes."""
-    keys = [a for a in axes if a != "replicate"]
+    # a list entry's own overrides (set by some cases only) are described by its label
+    keys = [a for a in axes if a != "replicate" and table[a].notna().all()]
     cols = [metric, *(c for c in ("gap_pct", DEFAULT_METRIC, "motor_loss_kwh",
                                   "vcu_compute_median_us")
                       if c in table and c != metric)]  # fmt: skip

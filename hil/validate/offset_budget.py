@@ -94,7 +94,9 @@ def variant_scores(view: pd.DataFrame) -> pd.DataFrame:
 
 def _fmt(v: Any, nd: int = 2) -> str:
     if isinstance(v, float | np.floating):
-        return "" if np.isnan(v) else f"{v:+.{nd}f}" if nd < 0 else f"{v:.{nd}f}"
+        if np.isnan(v):
+            return ""
+        return f"{v:+.{-nd}f}" if nd < 0 else f"{v:.{nd}f}"
     return str(v)
 
 
