@@ -58,8 +58,9 @@ def test_parse_bus_spec(spec: str, interface: str, channel: str) -> None:
 @pytest.mark.parametrize(
     ("spec", "match"),
     [
-        ("pcan:PCAN_USBBUS1", "unknown interface 'pcan'"),
-        ("kvaser:0", "unknown interface 'kvaser'"),
+        ("pcann:PCAN_USBBUS1", "unknown interface 'pcann'"),  # any python-can one is known
+        ("nosuchbus:0", "unknown interface 'nosuchbus'"),
+        ("pcan:", "no channel after 'pcan:'"),
         ("eth0", "is malformed"),
         ("", "is empty"),
         ("socketcan:", "not a network interface name"),

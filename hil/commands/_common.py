@@ -13,6 +13,9 @@ from vcu_sim.interface import STRATEGIES
 __all__ = [
     "FAULT_COUNTERS",
     "add_bus_arguments",
+    "add_bus_option_arguments",
+    "bus_from_args",
+    "bus_options",
     "add_fault_arguments",
     "fault_exit_code",
     "faults_from_args",
@@ -26,15 +29,59 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:  # building a parser must not import the models (numba: seconds on a slow VM)
+    from hil.can.bus import BusSpec
     from hil.sim.config import RunConfig
 
 
 def add_bus_arguments(p: argparse.ArgumentParser, *, default_bus: str | None = None) -> None:
-    """--bus and --clock, shared by plant, vcu and run."""
-    p.add_argument("--bus", default=default_bus, metavar="SPEC",
-                   help="socketcan:vcan0 | socketcan:can0 | virtual:<name>")  # fmt: skip
+    """--bus (any python-can interface), its options (bitrate, FD, driver keywords) and --clock,
+    shared by plant, vcu and run. Without --bus: python-can's configuration if it names an
+    interface, else ``default_bus``."""
+    p.add_argument("--bus", default=None, metavar="SPEC",
+                   help="INTERFACE:CHANNEL of any python-can interface (socketcan:vcan0, vcan0, "
+                   "virtual:<name>, pcan:PCAN_USBBUS1, kvaser:0, vector:0, slcan:/dev/ttyACM0, "
+                   "gs_usb:0, socketcand:can0, udp_multicast:239.0.0.1, ...); default: python-can's "
+                   f"configuration (CAN_INTERFACE/CAN_CHANNEL, ~/.canrc, can.ini), else {default_bus or 'socketcan:vcan0 or virtual:hil'}")  # fmt: skip
+    add_bus_option_arguments(p)
     p.add_argument("--clock", choices=CLOCKS, default="lockstep",
                    help="lockstep: plant is the time master (default); realtime: monotonic deadlines")  # fmt: skip
+    p.set_defaults(bus_default=default_bus)
+
+
+def add_bus_option_arguments(p: argparse.ArgumentParser) -> None:
+    """--bitrate, --fd, --data-bitrate and --bus-kwarg: how to open the --bus (as python-can's
+    own tools take them; what is not given comes from python-can's configuration)."""
+    p.add_argument("--bitrate", type=int, metavar="BIT/S",
+                   help="CAN bitrate (hardware interfaces, e.g. 500000)")  # fmt: skip
+    p.add_argument("--fd", action="store_true", help="open the bus in CAN FD mode")
+    p.add_argument("--data-bitrate", type=int, metavar="BIT/S",
+                   help="CAN FD data-phase bitrate (implies --fd)")  # fmt: skip
+    p.add_argument("--bus-kwarg", action="append", default=[], metavar="KEY=VALUE",
+                   help="driver keyword for python-can (repeatable), e.g. host=127.0.0.1 "
+                   "port=29536 for socketcand, app_name=... for vector")  # fmt: skip
+
+
+def bus_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The bus options of ``args`` as keywords of ``hil.can.bus.parse_bus_spec``."""
+    from hil.can.bus import parse_bus_kwarg
+
+    return {
+        "bitrate": getattr(args, "bitrate", None),
+        "fd": bool(getattr(args, "fd", False)),
+        "data_bitrate": getattr(args, "data_bitrate", None),
+        "kwargs": dict(parse_bus_kwarg(t) for t in getattr(args, "bus_kwarg", [])),
+    }
+
+
+def bus_from_args(args: argparse.Namespace) -> BusSpec:
+    """The bus the options name: --bus, else python-can's configuration, else the command's
+    default (HilError when none of them gives one)."""
+    from hil.can.bus import resolve_bus_spec
+
+    spec = resolve_bus_spec(args.bus, getattr(args, "bus_default", None), **bus_options(args))
+    if spec is None:
+        raise HilError("no bus: give --bus INTERFACE:CHANNEL (or CAN_INTERFACE/CAN_CHANNEL)")
+    return spec
 
 
 def add_fault_arguments(p: argparse.ArgumentParser) -> None:

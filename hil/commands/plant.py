@@ -9,6 +9,7 @@ from hil.commands._common import (
     add_bus_arguments,
     add_config_arguments,
     add_fault_arguments,
+    bus_from_args,
     config_from_args,
     fault_exit_code,
     faults_from_args,
@@ -38,12 +39,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.can.bus import parse_bus_spec
     from hil.rig.runner import StopOnSignal, check_bus_usable, run_plant
 
     cfg = config_from_args(args)
     faults = faults_from_args(args)
-    spec = parse_bus_spec(args.bus)
+    spec = bus_from_args(args)
     check_bus_usable(spec)
     out = (
         Path(args.out)

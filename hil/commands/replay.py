@@ -12,8 +12,8 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from hil.can.bus import CLOCKS, open_bus
-from hil.commands._common import add_config_arguments
+from hil.can.bus import CLOCKS, open_bus, parse_bus_spec
+from hil.commands._common import add_bus_option_arguments, add_config_arguments, bus_options
 from hil.errors import HilError
 from hil.logs.decode import Frames, read_frames
 from hil.logs.playback import check_speed, play
@@ -46,8 +46,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     mode.add_argument(
         "--bus",
         metavar="SPEC",
-        help="bus to play onto: socketcan:vcan0, vcan0 or virtual:<name>",
+        help="bus to play onto: INTERFACE:CHANNEL of any python-can interface (socketcan:vcan0, "
+        "vcan0, virtual:<name>, pcan:PCAN_USBBUS1, udp_multicast:239.0.0.1, ...)",
     )
+    add_bus_option_arguments(parser)
     mode.add_argument(
         "--vcu",
         action="store_true",
@@ -102,7 +104,7 @@ def _log_to_rerun(args: argparse.Namespace, frames: Frames) -> None:
 
 
 def _replay_on_bus(args: argparse.Namespace, frames: Frames, speed: float) -> int:
-    with open_bus(args.bus) as bus:
+    with open_bus(parse_bus_spec(args.bus, **bus_options(args))) as bus:
         stats = play(frames, bus, speed=speed)
     skipped = frames.problems.describe()
     print(

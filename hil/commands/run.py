@@ -9,6 +9,7 @@ from hil.commands._common import (
     add_bus_arguments,
     add_config_arguments,
     add_fault_arguments,
+    bus_options,
     config_argv,
     config_from_args,
     fault_exit_code,
@@ -46,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = config_from_args(args)
     faults = faults_from_args(args)
-    spec, notice = resolve_bus(args.bus)
+    spec, notice = resolve_bus(args.bus, **bus_options(args))
     if notice:
         print(notice)
     check_bus_usable(spec)
@@ -82,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
         add_single_reference(cfg, s)
     mode = "threads" if in_process else "two processes"
     print(f"hil run: {s.get('cycle', cfg.cycle_name)} / {s.get('strategy', cfg.strategy.name)} / "
-          f"{spec.interface}:{spec.channel} ({mode}, {args.clock})")  # fmt: skip
+          f"{spec} ({mode}, {args.clock})")  # fmt: skip
     if s:
         print(format_summary(s))
         print(format_fault_counters(s))

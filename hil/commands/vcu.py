@@ -9,6 +9,7 @@ from hil.commands._common import (
     add_bus_arguments,
     add_config_arguments,
     add_fault_arguments,
+    bus_from_args,
     config_from_args,
     fault_exit_code,
     faults_from_args,
@@ -40,13 +41,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.can.bus import parse_bus_spec
     from hil.rerun.log import default_save_path
     from hil.rig.runner import StopOnSignal, check_bus_usable, run_vcu
 
     cfg = config_from_args(args)
     faults = faults_from_args(args)
-    spec = parse_bus_spec(args.bus)
+    spec = bus_from_args(args)
     check_bus_usable(spec)
     out = None
     if args.record:
