@@ -199,7 +199,7 @@ def test_real_dask_cluster_gives_the_local_table(tmp_path: Path, engine) -> None
             pids = c.run(os.getpid)
         assert len(pids) == 2 and os.getpid() not in pids.values()
         spec = _small_spec()
-        dask = DaskEngine(addr)
+        dask = DaskEngine(addr, timeout_s=300)
         try:
             assert dask.workers == 2
             remote = run_sweep(spec, tmp_path / "dask", dask, progress=False)

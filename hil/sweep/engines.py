@@ -89,11 +89,12 @@ class LocalEngine:
 class DaskEngine:
     """A Dask distributed cluster: ``address`` is its scheduler (``tcp://host:8786``); without
     one, a local cluster of ``workers`` processes is started for this sweep (Dask's own
-    ``LocalCluster``)."""
+    ``LocalCluster``). ``timeout_s`` bounds one ``run`` (tests)."""
 
     name = "dask"
 
-    def __init__(self, address: str | None = None, workers: int | None = None) -> None:
+    def __init__(self, address: str | None = None, workers: int | None = None, *,
+                 timeout_s: float | None = None) -> None:  # fmt: skip
         try:
             from distributed import Client, LocalCluster
         except ImportError:
@@ -109,6 +110,7 @@ class DaskEngine:
                                          dashboard_address=None)  # fmt: skip
             self.client = Client(self._cluster)
         self.workers = max(1, len(self.client.scheduler_info().get("workers", {})))
+        self.timeout_s = timeout_s  # a whole run() longer than this raises TimeoutError
         self._warm: set[WorkerSetup] = set()
 
     def warm(self, setup: WorkerSetup) -> None:
@@ -128,7 +130,7 @@ class DaskEngine:
                                   key=[f"hil-case-{c.case_id}-{os.urandom(4).hex()}" for c in cases])  # fmt: skip
         by_key = {f.key: c for f, c in zip(futures, cases, strict=True)}
         try:
-            for f in as_completed(futures):
+            for f in as_completed(futures, timeout=self.timeout_s):
                 yield by_key[f.key], f.result()
         finally:
             self.client.cancel(futures)
