@@ -22,6 +22,8 @@ from hil.rerun.log import RerunOptions, read_rrd
 from hil.rig.nodes import PlantNode, VcuNode
 from hil.sim.config import load_config
 
+from .test_rerun_log import driving_alpha
+
 ROOT = Path(__file__).resolve().parents[1]
 STEPS = 600  # the 60 s cycle at 0.1 s
 
@@ -65,12 +67,13 @@ def test_hil_run_both_sides_into_one_recording(hil_run):
     np.testing.assert_allclose(back["time_s"], trace["time_s"], atol=1e-9)
     # the VCU logs its own alpha; the trace has it through VCU_Status (resolution 1e-4)
     assert np.ptp(trace["alpha"]) > 0.05  # the split really moves
-    np.testing.assert_allclose(back["vcu/alpha"], trace["alpha"], rtol=0, atol=1e-4)
+    # alpha only where it has a meaning (driving), a gap elsewhere
+    np.testing.assert_allclose(back["vcu/alpha"], driving_alpha(trace), rtol=0, atol=1e-4)
     np.testing.assert_array_equal(back["vcu/mode"], trace["mode"])
     np.testing.assert_allclose(back["vcu/drive_torque_demand"], trace["drive_torque_demand_nm"],
                                rtol=0, atol=0.01)  # fmt: skip
-    # the plant logs its own StepRecord: exactly the trace
-    np.testing.assert_allclose(back["battery/soc"], trace["soc"], rtol=1e-12)
+    # the plant logs its own StepRecord: exactly the trace (SOC in percent)
+    np.testing.assert_allclose(back["battery/soc"], 100 * trace["soc"], rtol=1e-12)
     np.testing.assert_allclose(back["vehicle/speed/actual"], trace["speed_kmh"], rtol=1e-12)
     np.testing.assert_allclose(back["em1/torque"], trace["em1_torque_nm"], rtol=1e-12)
     # what the VCU saw at step k: the SOC at the end of step k-1, through BMS_Status (1e-4)
@@ -124,7 +127,7 @@ def test_hil_decode_joins_the_run_recording(hil_run):
     rows = both.dropna(subset=["battery/soc"]).drop_duplicates("time_s", keep="last")
     assert len(rows) == STEPS
     np.testing.assert_allclose(rows["can/VCU_Status/alpha"], trace["alpha"], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(rows["vcu/alpha"], trace["alpha"], rtol=0, atol=1e-4)
+    np.testing.assert_allclose(rows["vcu/alpha"], driving_alpha(trace), rtol=0, atol=1e-4)
 
 
 def test_connect_to_no_viewer_is_one_warning_and_the_run_completes(tmp_path: Path):
@@ -193,13 +196,13 @@ def test_realtime_live_logging(tmp_path: Path, batch_steps):
         assert 2 <= pstats["rerun_plant_batches"] <= 3 and 2 <= vstats["rerun_vcu_batches"] <= 3
     # The cost per step is measured (a figure for bench/, not a pass mark: it swings with load).
     assert pstats["rerun_plant_us_per_step"] > 0 and vstats["rerun_vcu_us_per_step"] > 0
-    back = read_rrd([tmp_path / "plant.rrd", tmp_path / "vcu.rrd"], ["battery/soc", "vcu/alpha"])
+    back = read_rrd([tmp_path / "plant.rrd", tmp_path / "vcu.rrd"], ["battery/soc", "vcu/mode"])
     soc = back.dropna(subset=["battery/soc"])
     np.testing.assert_allclose(soc["time_s"], trace["time_s"], atol=1e-9)
-    np.testing.assert_allclose(soc["battery/soc"], trace["soc"], rtol=1e-12)
-    alpha_t = back.dropna(subset=["vcu/alpha"])["time_s"].to_numpy()
-    assert len(alpha_t) == vcu.steps
-    assert alpha_t.min() >= 0.1 - 1e-9 and alpha_t.max() <= 20 * 0.1 + 1e-9
+    np.testing.assert_allclose(soc["battery/soc"], 100 * trace["soc"], rtol=1e-12)
+    vcu_t = back.dropna(subset=["vcu/mode"])["time_s"].to_numpy()  # alpha may be a gap
+    assert len(vcu_t) == vcu.steps
+    assert vcu_t.min() >= 0.1 - 1e-9 and vcu_t.max() <= 20 * 0.1 + 1e-9
 
 
 def test_sim_rerun_save_defaults_to_the_run_folder(tmp_path: Path):
@@ -210,11 +213,11 @@ def test_sim_rerun_save_defaults_to_the_run_folder(tmp_path: Path):
     assert p.returncode == 0, p.stderr
     trace = pd.read_parquet(out / "trace.parquet")
     back = read_rrd(out / "run.rrd", ["battery/soc"])
-    np.testing.assert_allclose(back["battery/soc"], trace["soc"], rtol=1e-12)
+    np.testing.assert_allclose(back["battery/soc"], 100 * trace["soc"], rtol=1e-12)
 
 
 def test_hil_blueprint_shows_what_the_vcu_logs():
-    in_views = {e for _, _, ents in (*rh.rl.BLUEPRINT_VIEWS, *rh.HIL_VIEWS) for e in ents}
+    in_views = {e for v in (*rh.rl.BLUEPRINT_VIEWS, *rh.HIL_VIEWS) for e in v.entities}
     vcu = [e for _, e in rh._VCU_OUTPUTS] + [rh.VCU_COMPUTE_ENTITY]
     vcu += [rh.VCU_INPUTS_PREFIX + f for f in ("accel_pedal", "brake_cmd", "soc", "inputs_valid")]
     assert set(vcu) <= in_views

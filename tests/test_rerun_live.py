@@ -26,6 +26,8 @@ import pytest
 
 from hil.rerun.log import DEFAULT_PORT, read_rrd
 
+from .test_rerun_log import driving_alpha
+
 ROOT = Path(__file__).resolve().parents[1]
 STEPS = 200  # the 20 s cycle at 0.1 s
 
@@ -200,9 +202,10 @@ def test_hil_run_streams_both_sides_live_into_one_recording(tmp_path: Path, bus:
     assert len(trace) == len(back) == STEPS
     np.testing.assert_allclose(back["time_s"], trace["time_s"], rtol=0, atol=1e-9)
     np.testing.assert_allclose(back["vehicle/speed/actual"], trace["speed_kmh"], rtol=1e-12)
-    np.testing.assert_allclose(back["battery/soc"], trace["soc"], rtol=1e-12)
+    np.testing.assert_allclose(back["battery/soc"], 100 * trace["soc"], rtol=1e-12)  # percent
     assert np.ptp(trace["alpha"]) > 0.05  # the split really moves
-    np.testing.assert_allclose(back["vcu/alpha"], trace["alpha"], rtol=0, atol=1e-4)
+    # alpha where it has a meaning (driving), a gap elsewhere
+    np.testing.assert_allclose(back["vcu/alpha"], driving_alpha(trace), rtol=0, atol=1e-4)
     np.testing.assert_array_equal(back["vcu/mode"], trace["mode"])
     assert summary["rerun_plant_steps"] == summary["rerun_vcu_steps"] == STEPS
 
@@ -262,6 +265,6 @@ def test_sim_rerun_spawn_starts_the_rerun_on_path(tmp_path: Path, monkeypatch):
     assert len(back) == len(trace) > 10000  # the whole NEDC
     np.testing.assert_allclose(back["time_s"], trace["time_s"], rtol=0, atol=1e-9)
     assert np.ptp(trace["alpha"]) > 0.05
-    np.testing.assert_allclose(back["vcu/alpha"], trace["alpha"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(back["vcu/alpha"], driving_alpha(trace), rtol=0, atol=1e-9)
     np.testing.assert_allclose(back["vehicle/speed/actual"], trace["speed_kmh"], rtol=0, atol=1e-9)
-    np.testing.assert_allclose(back["battery/soc"], trace["soc"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(back["battery/soc"], 100 * trace["soc"], rtol=0, atol=1e-7)

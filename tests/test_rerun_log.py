@@ -66,10 +66,18 @@ def test_entity_table_covers_trace_and_brief():
     assert rl.TRACE_ENTITIES["soc_dyno"] == "dyno/soc"
 
 
+def driving_alpha(trace: pd.DataFrame) -> np.ndarray:
+    """alpha where it has a meaning (ELECTRIC mode, T_d > 0), NaN elsewhere: what is logged."""
+    driving = (trace["mode"] == 1) & (trace["drive_torque_demand_nm"] > 0)
+    return np.where(driving, trace["alpha"], np.nan)
+
+
 def test_blueprint_views_show_the_brief_entities():
     shown: set[str] = set()
-    for _tab, _title, entities in rl.BLUEPRINT_VIEWS:
-        for e in entities:
+    for view in rl.BLUEPRINT_VIEWS:
+        for e in view.entities:
+            if e == f"{rl.E2E_ENTITY_PREFIX}**" or e == rl.FAULT_ENTITY:
+                continue
             if e.endswith("/**"):
                 shown |= {x for x in rl.TRACE_ENTITIES.values() if x.startswith(e[:-2])}
             else:
@@ -77,6 +85,75 @@ def test_blueprint_views_show_the_brief_entities():
                 shown.add(e)
     assert set(BRIEF_ENTITIES) <= shown
     assert isinstance(rl.default_blueprint(), rr.blueprint.Blueprint)
+    # the mode and the fault reaction are lanes of state timeline views, the rest time series
+    kinds = {e: v.kind for v in rl.BLUEPRINT_VIEWS for e in v.entities}
+    assert kinds["vcu/mode"] == kinds["faults/fallback"] == kinds[rl.FAULT_ENTITY] == "states"
+    assert kinds["vcu/alpha"] == kinds["battery/soc"] == "series"
+
+
+def test_every_overview_series_has_its_own_colour_and_the_mode_names():
+    """On the dark theme: no near-black series; within a view, no two series share a colour;
+    series that can lie on top of each other (dyno/sim/desired speed, sim/dyno SOC, EM1/EM2) are
+    a wider band under a thinner line: rerun draws in entity-path order, the later on top."""
+    for ch in rl.CHANNELS:
+        assert max(ch.color) >= 120, ch  # visible on rerun's ~(13, 13, 13) background
+    for view in rl.BLUEPRINT_VIEWS:
+        chans = [rl.CHANNEL_OF[e] for e in view.entities if e in rl.CHANNEL_OF]
+        assert len({c.color for c in chans}) == len(chans), view.title
+    by = rl.CHANNEL_OF
+    for under, over in (("dyno/speed", "vehicle/speed/actual"),
+                        ("vehicle/speed/actual", "vehicle/speed/desired"),
+                        ("battery/soc", "dyno/soc"), ("em1/torque", "em2/torque"),
+                        ("em1/speed", "em2/speed"), ("em1/efficiency", "em2/efficiency")):  # fmt: skip
+        assert under < over  # drawn first
+        assert by[under].width_px - by[over].width_px >= 3.0  # >= 1.5 px of it on each side
+    lane = rl.state_lane("vcu/mode")
+    assert lane is not None
+    assert [lane.name(v) for v in (0, 1, 2, 3, 4, 15)] == [
+        "STANDSTILL", "ELECTRIC", "REGEN_BRAKE", "HYDRAULIC_BRAKE", "COAST", "SAFE_STATE"]  # fmt: skip
+    assert lane.name(7) == "7" and lane.name(float("nan")) == ""
+    assert rl.state_lane("faults/e2e/VCU_Status").name(3) == "INVALID"
+    assert rl.state_lane("faults/fallback").name(0) == ""  # no fallback: a gap in the lane
+
+
+def test_values_without_meaning_are_gaps():
+    trace = pd.DataFrame({
+        "time_s": [0.1, 0.2, 0.3, 0.4, 0.5],
+        "mode": [0, 1, 1, 2, 1],  # STANDSTILL, ELECTRIC x2, REGEN_BRAKE, ELECTRIC
+        "drive_torque_demand_nm": [0.0, 50.0, 0.0, 0.0, 80.0],
+        "alpha": [0.0, 0.25, 0.0, 0.0, 0.5],
+        "em1_torque_nm": [0.0, 37.5, 0.0, -20.0, 40.0],
+        "em1_efficiency": [0.0, 0.91, 0.0, 0.88, 0.93],
+        "em2_efficiency": [0.0, 0.9, 0.0, 0.0, 0.92],  # no em2 torque column: kept as it is
+        "soc": [0.9, 0.9, 0.899, 0.8985, 0.898],
+    })  # fmt: skip
+    t, s = rl.trace_series(trace)
+    np.testing.assert_array_equal(t, trace["time_s"])
+    np.testing.assert_array_equal(s["vcu/alpha"], [np.nan, 0.25, np.nan, np.nan, 0.5])
+    np.testing.assert_array_equal(s["em1/efficiency"], [np.nan, 0.91, np.nan, 0.88, 0.93])
+    np.testing.assert_array_equal(s["em2/efficiency"], trace["em2_efficiency"])
+    np.testing.assert_allclose(s["battery/soc"], [90.0, 90.0, 89.9, 89.85, 89.8])  # percent
+    np.testing.assert_array_equal(s["vcu/mode"], trace["mode"])  # the number, for read-back
+    times, names = rl.trace_states(t, s)["vcu/mode"]  # ... and the names, at their changes
+    np.testing.assert_array_equal(times, [0.1, 0.2, 0.4, 0.5])
+    assert list(names) == ["STANDSTILL", "ELECTRIC", "REGEN_BRAKE", "ELECTRIC"]
+
+
+def test_fault_columns_are_lanes_when_present():
+    trace = synthetic_trace(6)
+    assert not {e for e in rl.trace_states(*rl.trace_series(trace), trace)} - {"vcu/mode"}
+    trace["fallback"] = np.array([0, 0, 1, 1, 0, 0], bool)
+    trace["e2e_VCU_TorqueCmd"] = np.array([0, 1, 2, 3, 3, 2], np.int8)
+    trace["fault"] = ["", "drop", "drop;crc", "drop;crc", "", ""]
+    t, s = rl.trace_series(trace)
+    np.testing.assert_array_equal(s["faults/fallback"], [0, 0, 1, 1, 0, 0])
+    np.testing.assert_array_equal(s["faults/e2e/VCU_TorqueCmd"], [0, 1, 2, 3, 3, 2])
+    states = rl.trace_states(t, s, trace)
+    assert list(states["faults/fallback"][1]) == ["", "FALLBACK", ""]
+    np.testing.assert_allclose(states["faults/fallback"][0], [0.0, 0.2, 0.4])
+    assert list(states["faults/e2e/VCU_TorqueCmd"][1]) == [
+        "NODATA", "INIT", "VALID", "INVALID", "VALID"]  # fmt: skip
+    assert list(states[rl.FAULT_ENTITY][1]) == ["", "drop", "drop;crc", ""]
 
 
 BATCH = pytest.mark.parametrize("batch", [False, True], ids=["python", "native"])
@@ -95,9 +172,11 @@ def test_log_trace_round_trip(tmp_path: Path, batch: bool):
     back = rl.read_rrd(path, ["vcu/alpha", "vehicle/speed/actual", "battery/soc"])
     assert len(back) == 600
     np.testing.assert_allclose(back["time_s"], trace["time_s"], atol=1e-9)
-    np.testing.assert_allclose(back["vcu/alpha"], trace["alpha"], rtol=1e-7, atol=0)
+    alpha = driving_alpha(trace)
+    assert 50 < np.isnan(alpha).sum() < 550  # both gaps and values
+    np.testing.assert_allclose(back["vcu/alpha"], alpha, rtol=1e-7, atol=0)  # NaN where NaN
     np.testing.assert_allclose(back["vehicle/speed/actual"], trace["speed_kmh"], rtol=1e-7)
-    np.testing.assert_allclose(back["battery/soc"], trace["soc"], rtol=1e-7)
+    np.testing.assert_allclose(back["battery/soc"], 100 * trace["soc"], rtol=1e-7)
 
     everything = rl.read_rrd(path)
     expected = {rl.TRACE_ENTITIES[c] for c in TRACE_COLUMNS if c != "time_s"}
@@ -119,21 +198,22 @@ def test_rrd_carries_the_blueprint(tmp_path: Path, batch: bool):
     ).stdout
     assert "Blueprint" in out and "Recording" in out
     assert "Torque split alpha" in out and rl.TIMELINE in out
-    for tab, title, _ in rl.BLUEPRINT_VIEWS:  # every view and tab, and the series labels
-        assert tab in out and title in out, title
+    for view in rl.BLUEPRINT_VIEWS:  # every view and tab (rrd print cuts long strings), labels
+        assert view.tab in out and view.title[:40] in out, view.title
     assert "EM1 (rear) [Nm]" in out and "SOC (dyno)" in out
 
 
 @BATCH
 def test_log_trace_leaves_nan_out_and_needs_time(tmp_path: Path, batch: bool):
     trace = synthetic_trace(20)
+    trace["mode"] = 1.0  # driving all along: alpha has a meaning
     trace.loc[5:9, "alpha"] = np.nan
     path = tmp_path / "nan.rrd"
     rec = rl.open_recording("hil_test", "nan-1", rl.RerunOptions(save=path), batch=batch)
     rl.log_trace(rec, trace)
     rl.close_recording(rec)
     back = rl.read_rrd(path, ["vcu/alpha"])
-    assert int(back["vcu/alpha"].notna().sum()) == 15
+    assert len(back) == 20 and int(back["vcu/alpha"].notna().sum()) == 15  # NaN: a gap
     with pytest.raises(HilError, match="time_s"):
         rl.log_trace(rec, trace.drop(columns="time_s"))
 
@@ -149,7 +229,7 @@ def test_step_logger_round_trip(tmp_path: Path):
     assert logger.steps == 100
     back = rl.read_rrd(path, ["vcu/alpha", "em2/torque"])
     np.testing.assert_allclose(back["time_s"], trace["time_s"], atol=1e-9)
-    np.testing.assert_allclose(back["vcu/alpha"], trace["alpha"], rtol=1e-7)
+    np.testing.assert_allclose(back["vcu/alpha"], driving_alpha(trace), rtol=1e-7)
     np.testing.assert_allclose(back["em2/torque"], trace["em2_torque_nm"], rtol=1e-7)
 
 
@@ -195,7 +275,7 @@ def test_two_processes_one_recording_id_merge(tmp_path: Path):
         files.append(path)
     merged = rl.read_rrd(files, ["vcu/alpha", "vehicle/speed/actual", "em1/torque", "vcu/mode"])
     assert len(merged) == 200
-    np.testing.assert_allclose(merged["vcu/alpha"], trace["alpha"], rtol=1e-7)
+    np.testing.assert_allclose(merged["vcu/alpha"], driving_alpha(trace), rtol=1e-7)
     np.testing.assert_allclose(merged["vehicle/speed/actual"], trace["speed_kmh"], rtol=1e-7)
     np.testing.assert_allclose(merged["em1/torque"], trace["em1_torque_nm"], rtol=1e-7)
 
@@ -328,3 +408,38 @@ def test_spawn_uses_a_viewer_already_listening(tmp_path: Path, monkeypatch):
     rl.log_trace(rec, synthetic_trace(10))
     rl.close_recording(rec, timeout_s=5)
     proxy.disconnect()
+
+
+def _time_window(view) -> tuple[tuple[str, int | None], tuple[str, int | None]]:
+    """(kind, ns) of the start and end of a view's time axis (``Infinite``: the data's extent)."""
+    array = view.properties["TimeAxis"].view_range.as_arrow_array()
+
+    def bound(union) -> tuple[str, int | None]:
+        code = union.type_codes[0].as_py()
+        kind = union.type.field(code).name
+        value = union.field(code)[union.offsets[0].as_py()].as_py() if kind != "Infinite" else None
+        return kind, value
+
+    return bound(array.field(0)), bound(array.field(1))
+
+
+def test_finished_recordings_show_the_whole_run_live_ones_follow():
+    whole, live = rl.default_blueprint(), rl.default_blueprint(follow=True)
+    for bp, window, play in (
+        (whole, (("Infinite", None), ("Infinite", None)), "paused"),
+        (live, (("CursorRelative", -60_000_000_000), ("CursorRelative", 2_000_000_000)),
+         "following"),
+    ):  # fmt: skip
+        views = [v for grid in bp.root_container.contents for v in grid.contents]
+        assert len(views) == len(rl.BLUEPRINT_VIEWS)
+        assert all(_time_window(v) == window for v in views)
+        assert (bp.time_panel.play_state, bp.time_panel.state) == (play, "collapsed")
+    # which recordings follow: live ones streamed to a viewer; batches and files show it all
+    assert rl.follows(rl.RerunOptions(connect="127.0.0.1:9876"))
+    assert rl.follows(rl.RerunOptions(save=Path("a.rrd"), spawn=True))
+    assert not rl.follows(rl.RerunOptions(save=Path("a.rrd")))
+    assert not rl.follows(rl.RerunOptions(connect="127.0.0.1:9876"), batch=True)
+    # fixed y ranges where the data's own would mislead: alpha and pedals 0..1, compute 0..100 us
+    ranges = {v.entities[0]: v.y_range for v in rl.BLUEPRINT_VIEWS}
+    assert ranges["vcu/alpha"] == ranges["driver/accel_pedal"] == (0.0, 1.0)
+    assert ranges["vcu/compute_us"] == (0.0, 100.0)

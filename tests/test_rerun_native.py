@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pyarrow as pa
 import rerun as rr
 from hypothesis import given, settings
@@ -18,7 +19,7 @@ from hypothesis import strategies as st
 from hil.rerun import log as rl
 from hil.rerun import native as rn
 
-from .test_rerun_log import synthetic_trace
+from .test_rerun_log import driving_alpha, synthetic_trace
 
 
 def _write(path: Path, trace, *, batch: bool, rid: str = "same-1"):
@@ -28,27 +29,49 @@ def _write(path: Path, trace, *, batch: bool, rid: str = "same-1"):
     return rec, sent
 
 
+def _hil_trace(n: int) -> pd.DataFrame:
+    """A synthetic trace with a HIL run's fault reaction (state lanes beside the scalars)."""
+    trace = synthetic_trace(n)
+    trace["fallback"] = (np.arange(n) // 50) % 2 == 1
+    trace["e2e_VCU_Status"] = np.int8(2) + ((np.arange(n) // 70) % 2).astype(np.int8)
+    trace["fault"] = np.where(trace["fallback"], "drop_VCU_TorqueCmd", "")
+    return trace
+
+
 def test_native_file_equals_the_python_layers(tmp_path: Path):
-    trace = synthetic_trace(400)
-    trace.loc[10:19, "soc"] = np.nan  # a column with gaps takes its own time index
+    trace = _hil_trace(400)
+    trace["mode"] = 1.0  # alpha has a meaning everywhere: no NaN (rrd compare: NaN != NaN)
     native, sent_n = _write(tmp_path / "native.rrd", trace, batch=True)
     python, sent_p = _write(tmp_path / "python.rrd", trace, batch=False)
     assert isinstance(native, rn.NativeRecording) and isinstance(python, rr.RecordingStream)
-    assert sent_n == sent_p == len(rl.TRACE_ENTITIES) - 4  # no dyno series
+    assert sent_n == sent_p == len(rl.TRACE_ENTITIES) - 4 + 1  # no dyno series; one E2E lane
 
     a, b = rl.read_rrd(tmp_path / "native.rrd"), rl.read_rrd(tmp_path / "python.rrd")
     assert list(a.columns) == list(b.columns) and len(a) == 400
-    np.testing.assert_array_equal(a.to_numpy(), b.to_numpy())  # NaN == NaN here
+    np.testing.assert_array_equal(a.to_numpy(), b.to_numpy())
     np.testing.assert_array_equal(a["vcu/alpha"], trace["alpha"])
-    assert int(a["battery/soc"].isna().sum()) == 10
+    np.testing.assert_array_equal(a["faults/fallback"], trace["fallback"].astype(float))
+    np.testing.assert_array_equal(a["faults/e2e/VCU_Status"], trace["e2e_VCU_Status"])
 
-    # rerun's own comparison of the data (it ignores the random ids)
+    # rerun's own comparison of the data (it ignores the random ids), the state lanes included
     cmp = subprocess.run(
         [sys.executable, "-m", "rerun", "rrd", "compare", "--unordered",
          str(tmp_path / "native.rrd"), str(tmp_path / "python.rrd")],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert cmp.returncode == 0, cmp.stderr[-2000:]
+
+
+def test_native_gaps_equal_the_python_layers(tmp_path: Path):
+    trace = _hil_trace(300)  # modes 0..4: alpha is a gap outside ELECTRIC
+    trace.loc[10:19, "soc"] = np.nan  # a gap in a line
+    _write(tmp_path / "native.rrd", trace, batch=True)
+    _write(tmp_path / "python.rrd", trace, batch=False)
+    a, b = rl.read_rrd(tmp_path / "native.rrd"), rl.read_rrd(tmp_path / "python.rrd")
+    assert list(a.columns) == list(b.columns) and len(a) == 300
+    np.testing.assert_array_equal(a.to_numpy(), b.to_numpy())  # NaN == NaN here
+    np.testing.assert_array_equal(a["vcu/alpha"], driving_alpha(trace))
+    assert int(a["battery/soc"].isna().sum()) == 10
 
 
 def test_warm_cache_writes_without_importing_rerun(tmp_path: Path):
@@ -76,7 +99,7 @@ print(json.dumps({{"rerun": "rerun" in sys.modules, "kind": type(rec).__name__}}
     assert runs[1] == {"rerun": False, "kind": "NativeRecording"}
     assert len(list(cache.glob("rerun-*.arrow"))) == 1
     back = rl.read_rrd(tmp_path / "1.rrd", ["vcu/alpha"])
-    np.testing.assert_array_equal(back["vcu/alpha"], synthetic_trace(300)["alpha"])
+    np.testing.assert_array_equal(back["vcu/alpha"], driving_alpha(synthetic_trace(300)))
 
 
 def test_unreadable_cache_is_captured_again(tmp_path: Path, monkeypatch):
@@ -90,7 +113,8 @@ def test_unreadable_cache_is_captured_again(tmp_path: Path, monkeypatch):
 
 def test_cache_key_follows_the_blueprint_definition():
     a = rn.cache_key("hil", rl.BLUEPRINT_DEFINITION)
-    b = rn.cache_key("hil", (rl.TIMELINE, rl.BLUEPRINT_VIEWS[:-1], rl.CHANNELS))
+    b = rn.cache_key("hil", (*rl.BLUEPRINT_DEFINITION[:1], rl.BLUEPRINT_VIEWS[:-1],
+                             *rl.BLUEPRINT_DEFINITION[2:]))  # fmt: skip
     assert a != b and a == rn.cache_key("hil", rl.BLUEPRINT_DEFINITION)
     assert rn.rerun_version() in a
 
@@ -118,7 +142,8 @@ def test_no_sink_is_a_disabled_native_stream(tmp_path: Path, monkeypatch):
 def test_captured_messages_round_trip_through_the_cache(tmp_path: Path):
     msgs = rn.capture("hil", rl.default_blueprint, rl.log_series_styles)
     assert any(m.sequence == 0 and m.entity == "blueprint" for m in msgs)
-    assert sum(m.stream == "data" for m in msgs) == len(rl.CHANNELS)
+    # a style per series and a state configuration per fixed lane (mode, fallback)
+    assert sum(m.stream == "data" for m in msgs) == len(rl.CHANNELS) + len(rl.STATE_LANES)
     rn.save_messages(tmp_path / "c.arrow", msgs)
     _assert_same(rn.load_messages(tmp_path / "c.arrow"), msgs)
 

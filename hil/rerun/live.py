@@ -65,11 +65,11 @@ def _plant_channels() -> list[tuple[str, str, float]]:
 
     names = {f.name for f in fields(StepRecord)}
     out = []
-    for column, entity in rl.TRACE_ENTITIES.items():
-        if column in names:
-            out.append((column, entity, 1.0))
-        elif column.endswith("_kw") and column[:-3] + "_w" in names:
-            out.append((column[:-3] + "_w", entity, 1e-3))
+    for ch in rl.CHANNELS:
+        if ch.column in names:
+            out.append((ch.column, ch.entity, ch.scale))
+        elif ch.column.endswith("_kw") and ch.column[:-3] + "_w" in names:
+            out.append((ch.column[:-3] + "_w", ch.entity, 1e-3 * ch.scale))
     return out
 
 
@@ -95,43 +95,34 @@ _EXTRA_LABELS = {
     "vcu/hyd_brake_rear_cmd": "hydraulic rear command [Nm]",
 }
 
+_BUS = "VCU on the bus"
 #: Views added to the default blueprint for HIL runs: what the VCU saw and commanded.
-HIL_VIEWS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
-    ("VCU on the bus", "Torque command vs actual",
-     ("vcu/em1_torque_cmd", "vcu/em2_torque_cmd", "em1/torque", "em2/torque")),
-    ("VCU on the bus", "Hydraulic command vs applied",
-     ("vcu/hyd_brake_front_cmd", "vcu/hyd_brake_rear_cmd", "brakes/hyd_front", "brakes/hyd_rear")),
-    ("VCU on the bus", "Pedals seen by the VCU",
-     ("vcu/inputs/accel_pedal", "vcu/inputs/brake_cmd")),
-    ("VCU on the bus", "Speed seen by the VCU", ("vcu/inputs/vehicle_speed_kmh",)),
-    ("VCU on the bus", "Motor limits seen by the VCU",
-     ("vcu/inputs/em1_max_drive_torque_nm", "vcu/inputs/em2_max_drive_torque_nm",
-      "vcu/inputs/em1_max_regen_torque_nm", "vcu/inputs/em2_max_regen_torque_nm")),
-    ("VCU on the bus", "Battery current and limits seen by the VCU",
-     ("vcu/inputs/pack_current_a", "vcu/inputs/max_discharge_current_a",
-      "vcu/inputs/max_charge_current_a")),
-    ("VCU on the bus", "SOC seen by the VCU", ("vcu/inputs/soc",)),
-    ("VCU on the bus", "Inputs valid", ("vcu/inputs/inputs_valid",)),
-)  # fmt: skip
+# fmt: off
+HIL_VIEWS: tuple[rl.View, ...] = (
+    rl.View(_BUS, "Torque command vs actual",
+            ("vcu/em1_torque_cmd", "vcu/em2_torque_cmd", "em1/torque", "em2/torque")),
+    rl.View(_BUS, "Hydraulic command vs applied",
+            ("vcu/hyd_brake_front_cmd", "vcu/hyd_brake_rear_cmd", "brakes/hyd_front",
+             "brakes/hyd_rear")),
+    rl.View(_BUS, "Pedals seen by the VCU", ("vcu/inputs/accel_pedal", "vcu/inputs/brake_cmd"),
+            y_range=(0.0, 1.0)),
+    rl.View(_BUS, "Speed seen by the VCU", ("vcu/inputs/vehicle_speed_kmh",)),
+    rl.View(_BUS, "Motor limits seen by the VCU",
+            ("vcu/inputs/em1_max_drive_torque_nm", "vcu/inputs/em2_max_drive_torque_nm",
+             "vcu/inputs/em1_max_regen_torque_nm", "vcu/inputs/em2_max_regen_torque_nm")),
+    rl.View(_BUS, "Battery current and limits seen by the VCU",
+            ("vcu/inputs/pack_current_a", "vcu/inputs/max_discharge_current_a",
+             "vcu/inputs/max_charge_current_a")),
+    rl.View(_BUS, "SOC seen by the VCU (on the bus: 0..1)", ("vcu/inputs/soc",)),
+    rl.View(_BUS, "Inputs valid", ("vcu/inputs/inputs_valid",), y_range=(0.0, 1.0)),
+)
+# fmt: on
 
 
-def _blueprint(views: Iterable[tuple[str, str, Sequence[str]]], timeline: str) -> rrb.Blueprint:
-    """Tabs of 2-column grids of time-series views, on ``timeline``."""
-    import rerun.blueprint as rrb
-
-    tabs: dict[str, list[rrb.TimeSeriesView]] = {}
-    for tab, title, contents in views:
-        view = rrb.TimeSeriesView(name=title, origin="/", contents=list(contents))
-        tabs.setdefault(tab, []).append(view)
-    grids = [rrb.Grid(*v, grid_columns=2, name=tab) for tab, v in tabs.items()]
-    return rrb.Blueprint(rrb.Tabs(*grids), rrb.TimePanel(timeline=timeline), collapse_panels=True)
-
-
-def hil_blueprint() -> rrb.Blueprint:
-    """The default blueprint (:data:`hil.rerun.log.BLUEPRINT_VIEWS`) plus :data:`HIL_VIEWS`."""
-    views = [(tab, title, [f"/{e}" for e in ents])
-             for tab, title, ents in (*rl.BLUEPRINT_VIEWS, *HIL_VIEWS)]  # fmt: skip
-    return _blueprint(views, TIMELINE)
+def hil_blueprint(*, follow: bool = False) -> rrb.Blueprint:
+    """The default blueprint (:data:`hil.rerun.log.BLUEPRINT_VIEWS`) plus :data:`HIL_VIEWS`:
+    the whole run, or (``follow``, a live run on a viewer) the following window."""
+    return rl.build_blueprint((*rl.BLUEPRINT_VIEWS, *HIL_VIEWS), TIMELINE, follow=follow)
 
 
 def _log_labels(rec: rr.RecordingStream, labels: Iterable[tuple[str, str]]) -> None:
@@ -163,6 +154,30 @@ class _Arrow:
         return self.array
 
 
+class _Lanes:
+    """The state lanes among fixed entities (mode, fallback, E2E states): sent as
+    ``StateChange`` where the state changes, batch after batch."""
+
+    def __init__(self, rec: rr.RecordingStream, entities: Sequence[str]) -> None:
+        import rerun as rr
+
+        self.rec = rec
+        self.lanes = {e: lane for e in entities if (lane := rl.state_lane(e)) is not None}
+        self._last: dict[str, str] = {}
+        self._time_column, self._state = rr.TimeColumn, rr.StateChange.columns
+
+    def send(self, t: np.ndarray, series: dict[str, np.ndarray]) -> None:
+        for entity, lane in self.lanes.items():
+            names = np.asarray([lane.name(v) for v in series[entity]], dtype=object)
+            times, changes = rl.state_changes(t, names)
+            if len(changes) and changes[0] == self._last.get(entity):
+                times, changes = times[1:], changes[1:]
+            if len(changes):
+                self._last[entity] = str(changes[-1])
+                self.rec.send_columns(entity, indexes=[self._time_column(TIMELINE,
+                                      duration=_ns(times))], columns=self._state(state=changes))  # fmt: skip
+
+
 class _Columns:
     """Buffer up to ``size`` steps (or ``wall_s`` seconds) of fixed entities, then send each
     entity as one ``send_columns``."""
@@ -180,6 +195,7 @@ class _Columns:
         self.v = np.empty((len(self.entities), size), np.float64)
         self.n = 0
         self.batches = 0
+        self._states = _Lanes(rec, self.entities)
 
     def add(self, time_s: float, values: Sequence[float]) -> None:
         n = self.n
@@ -196,16 +212,12 @@ class _Columns:
             return
         self.batches += 1
         t = self.t[:n]
-        full = [self._time_column(TIMELINE, duration=_ns(t))]
-        for entity, col in zip(self.entities, self.v[:, :n], strict=True):
-            ok = np.isfinite(col)
-            if ok.all():
-                index = full
-            elif ok.any():
-                index, col = [self._time_column(TIMELINE, duration=_ns(t[ok]))], col[ok]
-            else:
-                continue
-            self.rec.send_columns(entity, indexes=index, columns=self._scalars(scalars=col))
+        index = [self._time_column(TIMELINE, duration=_ns(t))]
+        series = rl.blank_meaningless(dict(zip(self.entities, self.v[:, :n], strict=True)))
+        for entity, col in series.items():
+            if np.isfinite(col).any():  # NaN stays in: a gap in the line
+                self.rec.send_columns(entity, indexes=index, columns=self._scalars(scalars=col))
+        self._states.send(t, series)
 
 
 class _Steps:
@@ -218,14 +230,17 @@ class _Steps:
         self.rec, self.entities, self.batches = rec, list(entities), 0
         self._array, self._f64 = pa.array, pa.float64()
         self._described, self._desc = rr.DescribedComponentBatch, rr.Scalars.descriptor_scalars()
+        self._states = _Lanes(rec, self.entities)
 
     def add(self, time_s: float, values: Sequence[float]) -> None:
+        series = {e: np.float64(v) for e, v in zip(self.entities, values, strict=True)}
+        series = rl.blank_meaningless(series)
         self.rec.set_time(TIMELINE, duration=_ns(time_s)[()])
-        array = self._array(values, type=self._f64)
+        array = self._array([float(v) for v in series.values()], type=self._f64)
         log_, described, desc = self.rec.log, self._described, self._desc
-        for i, (entity, v) in enumerate(zip(self.entities, values, strict=True)):
-            if v == v:  # not NaN
-                log_(entity, [described(_Arrow(array.slice(i, 1)), desc)])
+        for i, entity in enumerate(series):  # NaN too: a gap in the line
+            log_(entity, [described(_Arrow(array.slice(i, 1)), desc)])
+        self._states.send(np.array([time_s]), {e: np.atleast_1d(v) for e, v in series.items()})
         self.batches += 1
 
     def flush(self) -> None:
@@ -362,7 +377,7 @@ def _live_viewers(options: RerunOptions, recording_id: str) -> RerunOptions:
     spawn = False
     if options.spawn:
         probe = rl.open_recording(APP_ID, recording_id, RerunOptions(spawn=True),
-                                  blueprint=hil_blueprint())  # fmt: skip
+                                  blueprint=hil_blueprint(follow=True))  # fmt: skip
         spawn = probe.is_enabled()
         rl.close_recording(probe)
     connect = None
@@ -418,7 +433,8 @@ def _open(side: str, rerun: HilRerun, entities: Sequence[str]) -> LiveLog | None
     opts = rerun.side(side)
     if not opts.enabled:
         return None
-    rec = rl.open_recording(APP_ID, rerun.recording_id, opts, blueprint=hil_blueprint())
+    bp = hil_blueprint(follow=rl.follows(opts))
+    rec = rl.open_recording(APP_ID, rerun.recording_id, opts, blueprint=bp)
     if not rec.is_enabled():  # every viewer unreachable, no file: nothing to do
         return None
     batch = rerun.batch_steps or BATCH_STEPS
@@ -431,11 +447,50 @@ def _open(side: str, rerun: HilRerun, entities: Sequence[str]) -> LiveLog | None
 
 class Node(Protocol):
     """What :func:`attach` needs of a HIL node (``hil.rig.nodes.PlantNode`` or ``VcuNode``):
-    its side, its clock and its per-step hook. rerun sits below the rig, so it names no class."""
+    its side, its clock and its per-step hook. rerun sits below the rig, so it names no class.
+
+    A plant node may also have the fault reaction of the step that ``on_step`` reports:
+    ``fallback`` (a list of bools, one per step), ``e2e_states`` (message -> list of E2E states)
+    and ``faults`` (with ``active_column(times_s)``: the active fault names); they are logged as
+    ``faults/fallback``, ``faults/e2e/<Message>`` and ``faults/active`` when present."""
 
     side: str  # "plant" | "vcu"
     clock_mode: str
     on_step: Callable[..., None] | None
+
+
+class _FaultReaction:
+    """The plant's fault reaction of the latest step, read from the node (when it has it)."""
+
+    def __init__(self, node: Any) -> None:
+        fallback, e2e = getattr(node, "fallback", None), getattr(node, "e2e_states", None)
+        self.fallback = fallback if isinstance(fallback, list) else None
+        self.e2e = dict(e2e) if isinstance(e2e, dict) else {}
+        faults = getattr(node, "faults", None)
+        self.active = getattr(faults, "active_column", None)
+        self.entities = ["faults/fallback"] * (self.fallback is not None)
+        self.entities += [rl.E2E_ENTITY_PREFIX + str(m) for m in self.e2e]
+        self._last = ""
+
+    def values(self) -> list[float]:
+        """fallback (0/1) and the E2E state of each message, NaN before the first step."""
+        out = []
+        if self.fallback is not None:
+            out.append(float(self.fallback[-1]) if self.fallback else math.nan)
+        out += [float(s[-1]) if s else math.nan for s in self.e2e.values()]
+        return out
+
+    def log_active(self, rec: rr.RecordingStream, time_s: float) -> None:
+        """``faults/active`` at ``time_s`` when the active fault names changed."""
+        if self.active is None:
+            return
+        names = str(self.active([time_s])[0] or "")
+        if names != self._last:
+            import rerun as rr
+
+            self._last = names
+            rec.set_time(TIMELINE, duration=_ns(time_s)[()])
+            rec.log(rl.FAULT_ENTITY, rr.StateChange(state=[names]))
 
 
 def attach(node: Node, rerun: HilRerun | None) -> LiveLog | None:
@@ -450,16 +505,22 @@ def attach(node: Node, rerun: HilRerun | None) -> LiveLog | None:
     clock = time.perf_counter
     if node.side == "plant":
         channels = _plant_channels()
-        live = _open("plant", rerun, [e for _, e, _ in channels])
+        reaction = _FaultReaction(node)
+        live = _open("plant", rerun, [e for _, e, _ in channels] + reaction.entities)
         if live is None:
             return None
         get = operator.attrgetter(*(f for f, _, _ in channels))
         scales = [s for _, _, s in channels]
-        add, costs = live.sender.add, live.step_costs_s
+        add, costs, rr_rec = live.sender.add, live.step_costs_s, live.rec
+        with_reaction = bool(reaction.entities) or reaction.active is not None
 
         def plant_step(k: int, rec: Any, out: Any) -> None:
             t0 = clock()
-            add(rec.time_s, [v * s for v, s in zip(get(rec), scales, strict=True)])
+            values = [v * s for v, s in zip(get(rec), scales, strict=True)]
+            if with_reaction:
+                values += reaction.values()
+                reaction.log_active(rr_rec, rec.time_s)
+            add(rec.time_s, values)
             costs.append(clock() - t0)
             if previous is not None:
                 previous(k, rec, out)
@@ -536,14 +597,14 @@ def log_decoded(rec: rr.RecordingStream, decoded: DecodedLog, *, step_s: float) 
 
 def decode_blueprint(decoded: DecodedLog) -> rrb.Blueprint:
     """One view per message (its signals, without CRC and counter), on ``sim_time`` when the
-    log has DYNO_Sync frames, else on ``can_time``."""
+    log has DYNO_Sync frames, else on ``can_time``; the whole log (a finished recording)."""
     views = []
     for msg, table in decoded.tables.items():
         if len(table):
             signals = [c for c in table.columns if not c.endswith(("_crc", "_counter"))]
-            views.append(("CAN", msg, [f"/can/{msg}/{s}" for s in signals]))
+            views.append(rl.View("CAN", msg, tuple(f"can/{msg}/{s}" for s in signals)))
     has_sync = len(decoded.tables.get("DYNO_Sync", ()))
-    return _blueprint(views, TIMELINE if has_sync else CAN_TIMELINE)
+    return rl.build_blueprint(views, TIMELINE if has_sync else CAN_TIMELINE)
 
 
 def _run_folder_facts(log_path: Path) -> tuple[str | None, float | None]:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import logging
+import math
 import os
 import socket
 import sys
@@ -49,56 +50,226 @@ DEFAULT_RECORDINGS_DIR = Path("recordings")
 
 @dataclass(frozen=True, slots=True)
 class Channel:
-    """One logged series: trace column, entity path, label shown in the viewer, RGB colour."""
+    """One logged series: trace column, entity path, legend label, RGB colour, line width and
+    the factor from the column's unit to the logged one (SOC: fraction -> percent)."""
 
     column: str
     entity: str
     label: str
     color: tuple[int, int, int]
-    points: bool = False  # discrete values (mode): drawn as points, not a line
+    width_px: float = 1.5
+    scale: float = 1.0
 
 
-_GREY, _BLUE, _ORANGE = (150, 150, 150), (31, 119, 180), (255, 127, 14)
-_RED, _GREEN, _BLACK, _PURPLE = (214, 39, 40), (44, 160, 44), (30, 30, 30), (148, 103, 189)
+# Colours for the viewer's dark theme (background ~ (13, 13, 13)). Series that can lie on top of
+# each other (desired and actual speed, EM1 and EM2 at an even split) are a wide band under a
+# thin line, so both stay visible. rerun draws a view's series in entity-path order (the later
+# on top): the wide one is always the one whose path sorts first (``dyno/speed`` <
+# ``vehicle/speed/actual`` < ``vehicle/speed/desired``, ``battery/*`` < ``dyno/*``, ``em1`` <
+# ``em2``). EM1 (rear) is red, EM2 (front) green, the simulation cyan, measured dyno data
+# orange, demands white, the VCU's own quantities violet.
+_CYAN_BAND, _CYAN, _ORANGE = (40, 150, 205), (90, 220, 255), (255, 150, 30)
+_RED_BAND, _GREEN, _WHITE = (185, 55, 60), (110, 235, 90), (235, 235, 235)
+_VIOLET, _YELLOW, _PINK = (185, 130, 255), (240, 210, 60), (255, 105, 180)
+_WIDEST, _WIDE, _HAIR = 10.0, 6.0, 1.2
 
-#: The single source: trace column -> entity path (+ label, colour). Measured dynamometer series
-#: (columns ``*_dyno*``) live under ``dyno/``; the blueprint overlays each on its simulated twin.
+#: The single source: trace column -> entity path (+ label, colour, width, scale). Measured
+#: dynamometer series (columns ``*_dyno*``) live under ``dyno/``; the blueprint overlays each on
+#: its simulated twin. The plant's fault reaction (HIL runs only) lives under ``faults/``.
+# fmt: off
 CHANNELS: tuple[Channel, ...] = (
-    Channel("speed_desired_kmh", "vehicle/speed/desired", "desired [km/h]", _GREY),
-    Channel("speed_kmh", "vehicle/speed/actual", "actual (sim) [km/h]", _BLUE),
-    Channel("speed_dyno_kmh", "dyno/speed", "dyno [km/h]", _ORANGE),
-    Channel("distance_m", "vehicle/distance", "distance [m]", _BLUE),
+    Channel("speed_desired_kmh", "vehicle/speed/desired", "desired [km/h]", _WHITE, _HAIR),
+    Channel("speed_kmh", "vehicle/speed/actual", "actual (sim) [km/h]", _CYAN_BAND, _WIDE),
+    Channel("speed_dyno_kmh", "dyno/speed", "dyno [km/h]", _ORANGE, _WIDEST),
+    Channel("distance_m", "vehicle/distance", "distance [m]", _CYAN),
     Channel("accel_pedal", "driver/accel_pedal", "accel pedal [0..1]", _GREEN),
-    Channel("brake_cmd", "driver/brake_cmd", "brake cmd [0..1]", _RED),
-    Channel("alpha", "vcu/alpha", "alpha = T_EM2/T_d", _PURPLE),
-    Channel("mode", "vcu/mode", "mode", _BLACK, points=True),
-    Channel("drive_torque_demand_nm", "vcu/drive_torque_demand", "T_d demand [Nm]", _BLACK),
-    Channel("brake_torque_demand_nm", "vcu/brake_torque_demand", "brake demand [Nm]", _GREY),
-    Channel("vcu_compute_us", "vcu/compute_us", "VCU compute [us]", _PURPLE),
-    Channel("em1_torque_nm", "em1/torque", "EM1 (rear) [Nm]", _RED),
+    Channel("brake_cmd", "driver/brake_cmd", "brake cmd [0..1]", _PINK),
+    Channel("alpha", "vcu/alpha", "alpha = T_EM2/T_d (driving)", _VIOLET),
+    Channel("mode", "vcu/mode", "mode (Mode value)", _VIOLET),
+    Channel("drive_torque_demand_nm", "vcu/drive_torque_demand", "T_d demand [Nm]", _WHITE, _HAIR),
+    Channel("brake_torque_demand_nm", "vcu/brake_torque_demand", "brake demand [Nm]", _WHITE,
+            _HAIR),
+    Channel("vcu_compute_us", "vcu/compute_us", "VCU compute [us]", _VIOLET, _HAIR),
+    Channel("em1_torque_nm", "em1/torque", "EM1 (rear) [Nm]", _RED_BAND, _WIDE),
     Channel("em2_torque_nm", "em2/torque", "EM2 (front) [Nm]", _GREEN),
-    Channel("em1_speed_rpm", "em1/speed", "EM1 [rpm]", _RED),
-    Channel("em2_speed_rpm", "em2/speed", "EM2 [rpm]", _GREEN),
-    Channel("em1_efficiency", "em1/efficiency", "EM1 efficiency", _RED),
-    Channel("em2_efficiency", "em2/efficiency", "EM2 efficiency", _GREEN),
-    Channel("em1_power_kw", "em1/power", "EM1 DC [kW]", _RED),
+    Channel("em1_speed_rpm", "em1/speed", "EM1 (rear) [rpm]", _RED_BAND, _WIDE),
+    Channel("em2_speed_rpm", "em2/speed", "EM2 (front) [rpm]", _GREEN),
+    Channel("em1_efficiency", "em1/efficiency", "EM1 efficiency (under torque)", _RED_BAND, _WIDE),
+    Channel("em2_efficiency", "em2/efficiency", "EM2 efficiency (under torque)", _GREEN),
+    Channel("em1_power_kw", "em1/power", "EM1 DC [kW]", _RED_BAND, _WIDE),
     Channel("em2_power_kw", "em2/power", "EM2 DC [kW]", _GREEN),
-    Channel("em1_loss_kw", "em1/loss", "EM1 loss [kW]", _RED),
+    Channel("em1_loss_kw", "em1/loss", "EM1 loss [kW]", _RED_BAND, _WIDE),
     Channel("em2_loss_kw", "em2/loss", "EM2 loss [kW]", _GREEN),
-    Channel("friction_brake_power_kw", "brakes/friction_power", "friction [kW]", _GREY),
-    Channel("hyd_brake_front_nm", "brakes/hyd_front", "hydraulic front [Nm]", _GREEN),
-    Channel("hyd_brake_rear_nm", "brakes/hyd_rear", "hydraulic rear [Nm]", _RED),
-    Channel("soc", "battery/soc", "SOC (sim)", _BLUE),
-    Channel("soc_dyno", "dyno/soc", "SOC (dyno)", _ORANGE),
-    Channel("battery_current_a", "battery/current", "current (sim) [A]", _BLUE),
+    Channel("friction_brake_power_kw", "brakes/friction_power", "friction [kW]", _YELLOW),
+    Channel("hyd_brake_front_nm", "brakes/hyd_front", "hydraulic front [Nm]", _GREEN, _WIDE),
+    Channel("hyd_brake_rear_nm", "brakes/hyd_rear", "hydraulic rear [Nm]", _PINK),
+    Channel("soc", "battery/soc", "SOC (sim) [%]", _CYAN_BAND, _WIDE, scale=100.0),
+    Channel("soc_dyno", "dyno/soc", "SOC (dyno) [%]", _ORANGE, scale=100.0),
+    Channel("battery_current_a", "battery/current", "current (sim) [A]", _CYAN_BAND, _WIDE),
     Channel("battery_current_dyno_a", "dyno/current", "current (dyno) [A]", _ORANGE),
-    Channel("battery_voltage_v", "battery/voltage", "voltage (sim) [V]", _BLUE),
+    Channel("battery_voltage_v", "battery/voltage", "voltage (sim) [V]", _CYAN_BAND, _WIDE),
     Channel("battery_voltage_dyno_v", "dyno/voltage", "voltage (dyno) [V]", _ORANGE),
-    Channel("battery_power_kw", "battery/power", "chemical power [kW]", _BLUE),
+    Channel("battery_power_kw", "battery/power", "chemical power [kW]", _CYAN),
+    Channel("fallback", "faults/fallback", "plant fallback (no valid command) [0/1]", _ORANGE),
 )
+# fmt: on
 
 #: Trace column -> entity path, derived from :data:`CHANNELS`.
 TRACE_ENTITIES: dict[str, str] = {c.column: c.entity for c in CHANNELS}
+#: Entity path -> channel.
+CHANNEL_OF: dict[str, Channel] = {c.entity: c for c in CHANNELS}
+
+#: Trace columns ``e2e_<Message>`` (the E2E state of a VCU message at the plant, int) are logged
+#: as ``faults/e2e/<Message>``; the column ``fault`` (active fault names, ``;``-joined, ``''``
+#: when none) as the text lane ``faults/active``. Both exist in HIL traces only.
+E2E_COLUMN_PREFIX, E2E_ENTITY_PREFIX = "e2e_", "faults/e2e/"
+FAULT_COLUMN, FAULT_ENTITY = "fault", "faults/active"
+
+
+@dataclass(frozen=True, slots=True)
+class StateLane:
+    """A series shown as named states (a lane of the state timeline view): value -> name,
+    colour. A value not listed is shown as its number; NaN or an ``off`` value is a gap."""
+
+    entity: str
+    states: tuple[tuple[int, str, tuple[int, int, int]], ...]
+    off: int | None = None
+
+    def name(self, value: float) -> str:
+        """The state name of ``value`` ('' for a gap)."""
+        if value != value or (self.off is not None and value == self.off):
+            return ""
+        for v, name, _ in self.states:
+            if v == value:
+                return name
+        return f"{value:g}"
+
+
+_LANE_COLORS = {"grey": (120, 120, 120), "blue": (40, 130, 230), "green": (40, 175, 95),
+                "red": (215, 70, 60), "amber": (215, 170, 40), "magenta": (230, 60, 220)}  # fmt: skip
+_COLOR_NAMES = {c: n for n, c in _LANE_COLORS.items()}
+
+
+def _rare_last(state: tuple[int, str, tuple[int, int, int]]) -> bool:
+    """Sort key of the mode colour key in the view's title: standstill and safe state last."""
+    return state[1] in ("STANDSTILL", "SAFE_STATE")
+
+
+def _mode_states() -> tuple[tuple[int, str, tuple[int, int, int]], ...]:
+    """(value, name, colour) of every :class:`vcu_sim.interface.Mode`."""
+    from vcu_sim.interface import Mode
+
+    names = {"STANDSTILL": "grey", "ELECTRIC": "blue", "REGEN_BRAKE": "green",
+             "HYDRAULIC_BRAKE": "red", "COAST": "amber", "SAFE_STATE": "magenta"}  # fmt: skip
+    return tuple((int(m), m.name, _LANE_COLORS[names.get(m.name, "grey")]) for m in Mode)
+
+
+#: E2E states of a message at its receiver (hil.can.supervision.E2EState): 0..3.
+E2E_STATES: tuple[tuple[int, str, tuple[int, int, int]], ...] = (
+    (0, "NODATA", (120, 120, 120)), (1, "INIT", (60, 120, 220)),
+    (2, "VALID", (40, 120, 70)), (3, "INVALID", (230, 50, 50)),
+)  # fmt: skip
+#: Lanes with fixed entities (the E2E lanes are one per message, ``faults/e2e/<Message>``).
+STATE_LANES: tuple[StateLane, ...] = (
+    StateLane("vcu/mode", _mode_states()),
+    StateLane("faults/fallback", ((1, "FALLBACK", _ORANGE),), off=0),
+)
+_LANE_OF = {lane.entity: lane for lane in STATE_LANES}
+
+
+def state_lane(entity: str) -> StateLane | None:
+    """The lane ``entity`` is shown in (its states), None for a plain series."""
+    if entity.startswith(E2E_ENTITY_PREFIX):
+        return StateLane(entity, E2E_STATES)
+    return _LANE_OF.get(entity)
+
+
+#: Idle below this torque: an efficiency then has no meaning (the map's 0 is drawn as a gap).
+IDLE_TORQUE_NM = 1e-6
+#: Series that have no meaning at some steps, drawn as gaps there: (entity, the entities the
+#: rule reads, rule). ``driving``: alpha = T_EM2/T_d exists only in ELECTRIC mode with T_d > 0;
+#: ``under_torque``: a motor's efficiency only while it delivers torque.
+GAPS: tuple[tuple[str, tuple[str, ...], str], ...] = (
+    ("vcu/alpha", ("vcu/mode", "vcu/drive_torque_demand"), "driving"),
+    ("em1/efficiency", ("em1/torque",), "under_torque"),
+    ("em2/efficiency", ("em2/torque",), "under_torque"),
+)
+
+
+def _meaningful(rule: str, deps: Sequence[np.ndarray]) -> np.ndarray:
+    if rule == "driving":
+        from vcu_sim.interface import Mode
+
+        mode, demand = deps
+        return (mode == int(Mode.ELECTRIC)) & (demand > 0)
+    if rule == "under_torque":
+        return np.abs(deps[0]) >= IDLE_TORQUE_NM
+    raise ValueError(f"unknown gap rule {rule!r}")
+
+
+def blank_meaningless(series: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``series`` (entity -> float array, one time base) with NaN where a value has no meaning
+    (:data:`GAPS`; a rule whose inputs are not all in ``series`` is skipped). Returns new arrays
+    for the entities it changes, the others as given."""
+    out = dict(series)
+    for entity, deps, rule in GAPS:
+        if entity in out and all(d in series for d in deps):
+            keep = _meaningful(rule, [np.asarray(series[d], np.float64) for d in deps])
+            out[entity] = np.where(keep, out[entity], np.nan)
+    return out
+
+
+def trace_series(
+    trace: pd.DataFrame, *, time_column: str = "time_s"
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """What a recording holds for ``trace``: the times (s) and, per entity, the values in the
+    logged unit (:attr:`Channel.scale`) with gaps (NaN) where they have no meaning
+    (:data:`GAPS`); the ``e2e_<Message>`` columns as ``faults/e2e/<Message>``."""
+    if time_column not in trace.columns:
+        raise HilError(
+            f"rerun trace: no {time_column!r} column; found {', '.join(map(str, trace.columns))}"
+        )
+    t = np.asarray(trace[time_column], dtype=np.float64)
+    series: dict[str, np.ndarray] = {}
+    for ch in CHANNELS:
+        if ch.column in trace.columns:
+            v = np.asarray(trace[ch.column], dtype=np.float64)
+            series[ch.entity] = v * ch.scale if ch.scale != 1.0 else v
+    for column in trace.columns:
+        name = str(column)
+        if name.startswith(E2E_COLUMN_PREFIX) and len(name) > len(E2E_COLUMN_PREFIX):
+            e2e = np.asarray(trace[column], dtype=np.float64)
+            series[E2E_ENTITY_PREFIX + name[len(E2E_COLUMN_PREFIX) :]] = e2e
+    return t, blank_meaningless(series)
+
+
+def state_changes(
+    t: np.ndarray, names: Sequence[str] | np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The steps where ``names`` changes (and the first): their times and names ('' = a gap)."""
+    names = np.asarray(names, dtype=object)
+    if not len(names):
+        return t[:0], names
+    change = np.ones(len(names), dtype=bool)
+    change[1:] = names[1:] != names[:-1]
+    return t[change], names[change].astype(str)
+
+
+def trace_states(
+    t: np.ndarray, series: Mapping[str, np.ndarray], trace: pd.DataFrame | None = None
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The state lanes of a trace at their changes: entity -> (times, names); ``faults/active``
+    from the ``fault`` column of ``trace`` when it has one."""
+    out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    ok = np.isfinite(t)
+    for entity, values in series.items():
+        lane = state_lane(entity)
+        if lane is not None:
+            out[entity] = state_changes(t[ok], [lane.name(v) for v in values[ok]])
+    if trace is not None and FAULT_COLUMN in trace.columns:
+        names = ["" if not isinstance(s, str) else s for s in trace[FAULT_COLUMN]]
+        out[FAULT_ENTITY] = state_changes(t[ok], np.asarray(names, dtype=object)[ok])
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -232,7 +403,8 @@ def open_recording(
     batch: bool = False,
 ) -> rr.RecordingStream | NativeRecording:
     """A non-global recording streaming to every sink in ``options`` (file, spawned viewer,
-    viewer URL) with ``blueprint`` (default :func:`default_blueprint`) sent along.
+    viewer URL) with ``blueprint`` sent along (default :func:`default_blueprint`: the whole run,
+    or the following window when a live, non-``batch``, recording reaches a viewer).
 
     A viewer that cannot be reached (or spawned) is one warning; the run goes on with the other
     sinks. With no sink at all the returned stream is disabled (logging is a no-op).
@@ -278,7 +450,7 @@ def open_recording(
     sinks.extend(rr.GrpcSink(u) for u in urls)
     if not sinks:
         return rr.RecordingStream(app_id, recording_id=recording_id, default_enabled=False)
-    bp = blueprint if blueprint is not None else default_blueprint()
+    bp = blueprint if blueprint is not None else default_blueprint(follow=bool(urls) and not batch)
     rec.set_sinks(*sinks, default_blueprint=bp)
     log_series_styles(rec)
     _log_opened(recording_id, options, urls)
@@ -346,67 +518,152 @@ def close_recording(rec: rr.RecordingStream | NativeRecording, timeout_s: float 
 # blueprint and styles
 
 
-def _view(name: str, entities: Iterable[str]) -> rrb.TimeSeriesView:
-    import rerun.blueprint as rrb
+@dataclass(frozen=True, slots=True)
+class View:
+    """One view of the default blueprint: its tab, title, entity paths, kind (``series``: time
+    series, ``states``: state timeline lanes), a fixed y range (None: fit the data) and the
+    corner of its legend, its height relative to the other rows."""
 
-    return rrb.TimeSeriesView(name=name, origin="/", contents=[f"/{e}" for e in entities])
+    tab: str
+    title: str
+    entities: tuple[str, ...]
+    kind: str = "series"
+    y_range: tuple[float, float] | None = None
+    legend: str = "LeftTop"
+    height: float = 1.0  # share of its grid row (a row is as high as its highest view)
 
 
-#: The default blueprint's views: (tab, view title, entity paths), read at a glance.
-BLUEPRINT_VIEWS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
-    ("Overview", "Speed: desired / sim / dyno", ("vehicle/speed/**", "dyno/speed")),
-    ("Overview", "Torque split alpha", ("vcu/alpha",)),
-    ("Overview", "Motor torque vs demand", ("em1/torque", "em2/torque", "vcu/drive_torque_demand")),
-    ("Overview", "SOC: sim / dyno", ("battery/soc", "dyno/soc")),
-    ("Overview", "Motor efficiency", ("em1/efficiency", "em2/efficiency")),
-    ("Overview", "Losses", ("em1/loss", "em2/loss", "brakes/friction_power")),
-    ("Overview", "VCU mode", ("vcu/mode",)),
-    ("Overview", "Driver", ("driver/accel_pedal", "driver/brake_cmd")),
-    ("Battery, brakes, VCU", "Battery current", ("battery/current", "dyno/current")),
-    ("Battery, brakes, VCU", "Battery voltage", ("battery/voltage", "dyno/voltage")),
-    ("Battery, brakes, VCU", "Power", ("battery/power", "em1/power", "em2/power")),
-    ("Battery, brakes, VCU", "Motor speed", ("em1/speed", "em2/speed")),
-    (
-        "Battery, brakes, VCU",
-        "Brakes",
-        ("vcu/brake_torque_demand", "brakes/hyd_front", "brakes/hyd_rear"),
-    ),
-    ("Battery, brakes, VCU", "VCU compute time", ("vcu/compute_us",)),
+_OVERVIEW, _MORE = "Overview", "Battery, brakes, VCU"
+
+#: The default blueprint's views, read at a glance: the Overview and a tab with the electrics,
+#: brakes, VCU timing and (HIL runs) the plant's fault reaction.
+# fmt: off
+BLUEPRINT_VIEWS: tuple[View, ...] = (
+    View(_OVERVIEW, "Speed: desired (line) / sim (band) / dyno (halo)",
+         ("vehicle/speed/**", "dyno/speed"), legend="RightBottom"),
+    View(_OVERVIEW, "Torque split alpha (while driving)", ("vcu/alpha",), y_range=(0.0, 1.0)),
+    View(_OVERVIEW, "Motor torque vs demand",
+         ("em1/torque", "em2/torque", "vcu/drive_torque_demand")),
+    View(_OVERVIEW, "SOC: sim / dyno", ("battery/soc", "dyno/soc"), legend="RightTop"),
+    View(_OVERVIEW, "Motor efficiency (under torque)", ("em1/efficiency", "em2/efficiency"),
+         legend="LeftBottom"),
+    View(_OVERVIEW, "Losses", ("em1/loss", "em2/loss", "brakes/friction_power")),
+    View(_OVERVIEW, "VCU mode: " + ", ".join(f"{_COLOR_NAMES[c]} {n}" for _, n, c in
+                                            sorted(_mode_states(), key=_rare_last)),
+         ("vcu/mode",), kind="states", height=0.6),
+    View(_OVERVIEW, "Driver", ("driver/accel_pedal", "driver/brake_cmd"), y_range=(0.0, 1.0),
+         height=0.6),
+    View(_MORE, "Battery current", ("battery/current", "dyno/current")),
+    View(_MORE, "Battery voltage", ("battery/voltage", "dyno/voltage"), legend="RightTop"),
+    View(_MORE, "Power", ("battery/power", "em1/power", "em2/power")),
+    View(_MORE, "Motor speed", ("em1/speed", "em2/speed")),
+    View(_MORE, "Brakes", ("vcu/brake_torque_demand", "brakes/hyd_front", "brakes/hyd_rear")),
+    View(_MORE, "VCU compute time (spikes above 100 us run off the top)", ("vcu/compute_us",),
+         y_range=(0.0, 100.0)),
+    View(_MORE, "Faults, fallback, E2E state (HIL runs)",
+         (FAULT_ENTITY, "faults/fallback", f"{E2E_ENTITY_PREFIX}**"), kind="states"),
 )
+# fmt: on
 
+#: Width of the following window of a live recording: the last minute, a little room ahead.
+FOLLOW_WINDOW_S, FOLLOW_AHEAD_S = 60.0, 2.0
 
 #: What the default blueprint and the series styles are made of: the native path's cache key.
-BLUEPRINT_DEFINITION = (TIMELINE, BLUEPRINT_VIEWS, CHANNELS)
+BLUEPRINT_DEFINITION = (TIMELINE, BLUEPRINT_VIEWS, CHANNELS, STATE_LANES, E2E_STATES, "whole-run")
 
 
-def default_blueprint() -> rrb.Blueprint:
-    """Time-series views read at a glance (:data:`BLUEPRINT_VIEWS`): an overview grid (speed,
-    alpha, torques, SOC, efficiencies, losses, mode, pedals) and a tab with electrics, brakes and
-    VCU timing, on the ``sim_time`` timeline."""
+def follows(options: RerunOptions, *, batch: bool = False) -> bool:
+    """Whether a recording to ``options`` gets the following window: a live recording streamed
+    to a viewer. A batch recording, or one that only goes to a file, shows the whole run."""
+    return not batch and (options.spawn or options.connect is not None)
+
+
+def _time_axis(follow: bool) -> rrb.TimeAxis:
+    """Whole run (the data's extent) or the last :data:`FOLLOW_WINDOW_S` before the cursor."""
+    import rerun as rr
     import rerun.blueprint as rrb
 
-    tabs: dict[str, list[rrb.TimeSeriesView]] = {}
-    for tab, title, entities in BLUEPRINT_VIEWS:
-        tabs.setdefault(tab, []).append(_view(title, entities))
-    grids = [rrb.Grid(*views, grid_columns=2, name=tab) for tab, views in tabs.items()]
-    return rrb.Blueprint(
-        rrb.Tabs(*grids),
-        rrb.TimePanel(timeline=TIMELINE),
-        collapse_panels=True,
-    )
+    boundary = rrb.TimeRangeBoundary
+    if follow:
+        window = rr.TimeRange(start=boundary.cursor_relative(seconds=-FOLLOW_WINDOW_S),
+                              end=boundary.cursor_relative(seconds=FOLLOW_AHEAD_S))  # fmt: skip
+    else:
+        window = rr.TimeRange(start=boundary.infinite(), end=boundary.infinite())
+    return rrb.TimeAxis(view_range=window)
+
+
+def _contents(entities: Iterable[str]) -> list[str]:
+    return [e if e.startswith("/") else f"/{e}" for e in entities]
+
+
+def build_view(view: View, *, follow: bool) -> rrb.View:
+    """The rerun view of ``view``: a time series or a state timeline on the whole run (or the
+    following window)."""
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    if view.kind == "states":
+        e2e = rr.StateConfiguration(values=[n for _, n, _ in E2E_STATES],
+                                    labels=[n for _, n, _ in E2E_STATES],
+                                    colors=[c for _, _, c in E2E_STATES])  # fmt: skip
+        return rrb.StateTimelineView(name=view.title, origin="/",
+                                     contents=_contents(view.entities),
+                                     time_view=_time_axis(follow),
+                                     defaults=[e2e] if any(
+                                         e.startswith(E2E_ENTITY_PREFIX) for e in view.entities
+                                     ) else None)  # fmt: skip
+    axis_y = None if view.y_range is None else rrb.ScalarAxis(range=view.y_range)
+    return rrb.TimeSeriesView(name=view.title, origin="/", contents=_contents(view.entities),
+                              axis_x=_time_axis(follow), axis_y=axis_y,
+                              plot_legend=rrb.PlotLegend(view.legend))  # fmt: skip
+
+
+def build_blueprint(
+    views: Iterable[View],
+    timeline: str = TIMELINE,
+    *,
+    follow: bool = False,
+    active_tab: int | None = None,
+) -> rrb.Blueprint:
+    """Tabs of 2-column grids of ``views`` on ``timeline`` (``active_tab``: the one shown
+    first, by index; default the first). A finished recording (``follow`` False) shows the
+    whole run, paused; a live one the last minute before the newest data, following it."""
+    import rerun.blueprint as rrb
+
+    tabs: dict[str, list[View]] = {}
+    for view in views:
+        tabs.setdefault(view.tab, []).append(view)
+    grids = []
+    for tab, tab_views in tabs.items():
+        rows = [tab_views[i : i + 2] for i in range(0, len(tab_views), 2)]
+        shares = [max(v.height for v in row) for row in rows]
+        grids.append(rrb.Grid(*(build_view(v, follow=follow) for v in tab_views), grid_columns=2,
+                              row_shares=shares, name=tab))  # fmt: skip
+    panel = rrb.TimePanel(timeline=timeline, state="collapsed",
+                          play_state="following" if follow else "paused")  # fmt: skip
+    return rrb.Blueprint(rrb.Tabs(*grids, active_tab=active_tab), panel, collapse_panels=True)
+
+
+def default_blueprint(*, follow: bool = False, active_tab: int | None = None) -> rrb.Blueprint:
+    """:data:`BLUEPRINT_VIEWS` on the ``sim_time`` timeline: an overview grid (speed, alpha,
+    torques, SOC, efficiencies, losses, mode, pedals) and a tab with electrics, brakes, VCU
+    timing and faults. Whole run unless ``follow`` (see :func:`build_blueprint`)."""
+    return build_blueprint(BLUEPRINT_VIEWS, TIMELINE, follow=follow, active_tab=active_tab)
 
 
 def log_series_styles(rec: rr.RecordingStream) -> None:
-    """Static names and colours of every series (so legends read 'EM1 (rear) [Nm]')."""
+    """Static names, colours and widths of every series (so legends read 'EM1 (rear) [Nm]'),
+    and the names and colours of the state lanes (mode, fallback)."""
     import rerun as rr
 
     for ch in CHANNELS:
-        style = (
-            rr.SeriesPoints(names=[ch.label], colors=[ch.color], marker_sizes=[2.0])
-            if ch.points
-            else rr.SeriesLines(names=[ch.label], colors=[ch.color])
-        )
-        rec.log(ch.entity, style, static=True)
+        rec.log(ch.entity, rr.SeriesLines(names=[ch.label], colors=[ch.color],
+                                          widths=[ch.width_px]), static=True)  # fmt: skip
+    for lane in STATE_LANES:
+        rec.log(lane.entity, rr.StateConfiguration(values=[n for _, n, _ in lane.states],
+                                                   labels=[n for _, n, _ in lane.states],
+                                                   colors=[c for _, _, c in lane.states]),
+                static=True)  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------------------
@@ -417,13 +674,13 @@ def log_trace(
     rec: rr.RecordingStream | NativeRecording, trace: pd.DataFrame, *, time_column: str = "time_s"
 ) -> int:
     """Send every known column of ``trace`` as one chunk per entity (``send_columns``, or
-    :meth:`NativeRecording.send_scalars`); NaNs are left out. Returns the number of entities
-    sent."""
-    if time_column not in trace.columns:
-        raise HilError(
-            f"rerun trace: no {time_column!r} column; found {', '.join(map(str, trace.columns))}"
-        )
+    :meth:`NativeRecording.send_scalars`), as :func:`trace_series` makes them: NaN stays in, a
+    gap in the line; a column without any finite value is left out. The state lanes (mode,
+    fallback, E2E states, active faults) go along as their changes (``StateChange``). Returns
+    the number of scalar entities sent."""
+    t, series = trace_series(trace, time_column=time_column)
     send = getattr(rec, "send_scalars", None)
+    send_states = getattr(rec, "send_states", None)
     if send is None:  # a rerun RecordingStream
         import rerun as rr
 
@@ -431,17 +688,19 @@ def log_trace(
             index = [rr.TimeColumn(timeline, duration=t)]
             rec.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=v))
 
-    t = np.asarray(trace[time_column], dtype=np.float64)
+        def send_states(entity: str, timeline: str, t: np.ndarray, names: np.ndarray) -> None:
+            index = [rr.TimeColumn(timeline, duration=t)]
+            rec.send_columns(entity, indexes=index, columns=rr.StateChange.columns(state=names))
+
     t_ok = np.isfinite(t)
     sent = 0
-    for column, entity in TRACE_ENTITIES.items():
-        if column not in trace.columns:
-            continue
-        values = np.asarray(trace[column], dtype=np.float64)
-        keep = np.isfinite(values) & t_ok
-        if keep.any():
-            send(entity, TIMELINE, t[keep], values[keep])
+    for entity, values in series.items():
+        if np.isfinite(values[t_ok]).any():
+            send(entity, TIMELINE, t[t_ok], values[t_ok])
             sent += 1
+    for entity, (times, names) in trace_states(t, series, trace).items():
+        if any(names):
+            send_states(entity, TIMELINE, times, names)
     return sent
 
 
@@ -461,7 +720,9 @@ class StepLogger:
     """Live logging, one step at a time (e.g. from a 10 Hz VCU loop).
 
     The row's values go into one arrow array per step; each entity gets a zero-copy slice of it,
-    which skips rerun's per-value conversion (about twice as fast as ``rr.Scalars(v)``)."""
+    which skips rerun's per-value conversion (about twice as fast as ``rr.Scalars(v)``). Values
+    are scaled and gapped as :func:`trace_series` does it; the state lanes (mode, fallback) are
+    logged when they change."""
 
     def __init__(self, rec: rr.RecordingStream, columns: Iterable[str] | None = None) -> None:
         import pyarrow as pa
@@ -472,26 +733,38 @@ class StepLogger:
         self._pa_array, self._float64 = pa.array, pa.float64()
         self._described = rr.DescribedComponentBatch
         self._scalars = rr.Scalars.descriptor_scalars()
-        self._channels = [(c, e) for c, e in TRACE_ENTITIES.items() if c in wanted]
+        self._state_change = rr.StateChange
+        self._channels = [(c.column, c.entity, c.scale) for c in CHANNELS if c.column in wanted]
+        entities = {e for _, e, _ in self._channels}
+        self._gaps = [(e, deps, rule) for e, deps, rule in GAPS
+                      if e in entities and set(deps) <= entities]  # fmt: skip
+        self._lanes = [lane for lane in STATE_LANES if lane.entity in entities]
+        self._last_state: dict[str, str] = {}
         self.steps = 0
 
     def log_step(self, time_s: float, row: Mapping[str, float]) -> None:
-        """Log the known, finite values of ``row`` at ``time_s`` on the ``sim_time`` timeline."""
-        entities: list[str] = []
-        values: list[float] = []
-        for column, entity in self._channels:
+        """Log the known values of ``row`` at ``time_s`` on the ``sim_time`` timeline (NaN, or
+        a value without meaning, is a gap)."""
+        values: dict[str, float] = {}
+        for column, entity, scale in self._channels:
             v = row.get(column)
-            if v is None:
-                continue
-            v = float(v)
-            if v == v:  # not NaN
-                entities.append(entity)
-                values.append(v)
+            if v is not None:
+                values[entity] = float(v) * scale
+        for entity, deps, rule in self._gaps:
+            if entity in values and all(d in values for d in deps):
+                if not _meaningful(rule, [np.float64(values[d]) for d in deps]):
+                    values[entity] = math.nan
         self.rec.set_time(TIMELINE, duration=float(time_s))
-        array = self._pa_array(values, type=self._float64)
+        array = self._pa_array(list(values.values()), type=self._float64)
         rec_log, described, scalars = self.rec.log, self._described, self._scalars
-        for i, entity in enumerate(entities):
+        for i, entity in enumerate(values):
             rec_log(entity, [described(_OneScalar(array.slice(i, 1)), scalars)])
+        for lane in self._lanes:
+            if lane.entity in values:
+                name = lane.name(values[lane.entity])
+                if self._last_state.get(lane.entity) != name:
+                    self._last_state[lane.entity] = name
+                    rec_log(lane.entity, self._state_change(state=[name]))
         self.steps += 1
 
 

@@ -43,6 +43,8 @@ CHECKED_VERSIONS: tuple[str, ...] = ("0.41",)
 _CACHE_FORMAT = 1
 #: Descriptor of ``rr.Scalars`` values: (component, archetype, component type).
 SCALARS = ("Scalars:scalars", "rerun.archetypes.Scalars", "rerun.components.Scalar")
+#: Descriptor of ``rr.StateChange`` states (the state timeline view's lanes).
+STATES = ("StateChange:state", "rerun.archetypes.StateChange", "rerun.components.Text")
 
 
 @dataclass(frozen=True, slots=True)
@@ -252,6 +254,7 @@ class NativeRecording:
                      recording=self.inner)  # fmt: skip
         self._replay([m for m in messages if m.stream == "data"], self.inner)
         self._scalars = rb.ComponentDescriptor(*SCALARS)
+        self._states = rb.ComponentDescriptor(*STATES)
 
     def _replay(self, messages: Sequence[Message], recording: Any) -> None:
         rb = self._rb
@@ -275,13 +278,27 @@ class NativeRecording:
             return
         import pyarrow as pa
 
-        times = pa.array((np.asarray(time_s, dtype=np.float64) * 1e9).astype("timedelta64[ns]"),
-                         pa.duration("ns"))  # fmt: skip
+        times = _durations(time_s)
         flat = pa.array(np.asarray(values, dtype=np.float64), pa.float64())
         offsets = pa.array(np.arange(len(flat) + 1, dtype=np.int32), pa.int32())
         column = pa.ListArray.from_arrays(offsets, flat)
         self._rb.send_arrow_chunk(entity, timelines={timeline: times},
                                   components={self._scalars: column}, recording=self.inner)  # fmt: skip
+
+    def send_states(
+        self, entity: str, timeline: str, time_s: np.ndarray, names: Sequence[str]
+    ) -> None:
+        """One chunk of state changes: ``names`` ('' ends a state) at ``time_s``, typed as
+        ``rr.StateChange.columns`` types them (a list of one string per row)."""
+        if not self.is_enabled():
+            return
+        import pyarrow as pa
+
+        flat = pa.array([str(n) for n in names], pa.string())
+        offsets = pa.array(np.arange(len(flat) + 1, dtype=np.int32), pa.int32())
+        self._rb.send_arrow_chunk(entity, timelines={timeline: _durations(time_s)},
+                                  components={self._states: pa.ListArray.from_arrays(offsets, flat)},
+                                  recording=self.inner)  # fmt: skip
 
     def flush(self, timeout_sec: float = 10.0) -> None:
         """Block until everything reached the sinks (RuntimeError past ``timeout_sec``)."""
@@ -290,3 +307,11 @@ class NativeRecording:
     def disconnect(self) -> None:
         """Close the sinks (the ``.rrd`` footer gets written)."""
         self._rb.disconnect(recording=self.inner)
+
+
+def _durations(time_s: np.ndarray) -> pa.Array:
+    """Seconds as an arrow ``duration[ns]`` array, truncated as ``rr.TimeColumn`` does it."""
+    import pyarrow as pa
+
+    ns = (np.asarray(time_s, dtype=np.float64) * 1e9).astype("timedelta64[ns]")
+    return pa.array(ns, pa.duration("ns"))
