@@ -1,0 +1,636 @@
+"""Pass criteria of a scenario: small expressions over the run's summary and trace, parsed with
+:mod:`ast` against a whitelist (nothing is ``eval``-ed).
+
+    tracking_error_max_kmh < 2                      a summary field
+    0.84 <= soc_end <= 0.86                         chained comparisons
+    max(speed_kmh) < 114                            an aggregate of a trace column
+    max(abs(speed_error_kmh), from_s=100) < 1.5     ... of an expression, in a time window
+    seconds(em1_torque_nm > 100) < 30               time where a condition holds
+    abs(consumption_kwh_per_100km / ref.consumption_kwh_per_100km - 1) < 0.001
+    plant_fallback_steps == 0 and plant_late_commands == 0
+    no safe state outside fault windows             a named predicate (also as a call:
+    no_safe_state_outside_faults(grace_s=2)          no_safe_state_outside_faults(grace_s=2))
+
+Outside an aggregate a name is a summary field; inside one it is a trace column. ``ref.<field>``
+is the summary of the scenario's offline reference run. Every name is checked when the
+criterion is parsed, so a typo is an error when the scenario is loaded, not after a run.
+"""
+
+from __future__ import annotations
+
+import ast
+import difflib
+import math
+import operator
+import re
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from hil.errors import HilError
+
+__all__ = [
+    "AGGREGATES",
+    "PREDICATES",
+    "REFERENCE_FIELDS",
+    "SUMMARY_FIELDS",
+    "TRACE_COLUMNS",
+    "Criterion",
+    "CriterionResult",
+    "Evidence",
+    "parse_criterion",
+]
+
+SAFE_STATE_MODE = 15  # vcu_sim.interface.Mode.SAFE_STATE, the DBC's VCU_Status.mode value
+
+#: Summary fields of an offline run (hil.sim.offline.summarize): also the ``ref.`` fields.
+REFERENCE_FIELDS = (
+    "duration_s", "distance_km", "motor_loss_kwh", "battery_energy_kwh",
+    "consumption_kwh_per_100km", "regen_energy_kwh", "friction_brake_kwh",
+    "energy_balance_residual_pct", "soc_start", "soc_end", "tracking_error_max_kmh",
+    "tracking_error_rms_kmh", "tracking_error_max_unlimited_kmh", "torque_limited_s",
+    "speed_limited_s", "single_dual_switches", "vcu_compute_median_us", "vcu_compute_p99_us",
+    "compute_s_per_sim_s", "wall_s", "regen", "seed", "step_s",
+)  # fmt: skip
+#: E2E counts of the plant's receiver, summed over the VCU messages (plant_e2e in the summary).
+PLANT_RX_COUNTS = ("accepted", "some_lost", "crc_errors", "repeated", "wrong_sequence",
+                   "wrong_length", "out_of_range", "timeouts", "invalid_periods", "held_periods",
+                   "unusable_periods")  # fmt: skip
+#: Every numeric summary field a criterion may name. The vcu_* figures of the VCU's own report
+#: exist only for the builtin VCU; a foreign VCU reports nothing but its frames.
+SUMMARY_FIELDS = (
+    *REFERENCE_FIELDS,
+    # the plant side of a HIL run (hil.rig.nodes.PlantNode.report)
+    "steps", "hil_wall_s", "x_real_time", "plant_fallback_steps", "plant_held_steps",
+    "plant_late_commands", "plant_rx_errors", "plant_faults_frames_touched",
+    "plant_faults_bus_frames_sent",
+    *(f"plant_rx_{k}" for k in PLANT_RX_COUNTS),
+    # real-time clock only
+    "plant_frame_period_jitter_median_us", "plant_frame_period_jitter_p99_us",
+    "plant_frame_period_jitter_max_us", "plant_frame_start_lateness_p99_us",
+    "plant_frame_deadline_misses",
+    # hil test: what it saw of the VCU and the trace
+    "vcu_startup_s", "safe_state_steps", "safe_state_s",
+    # the builtin VCU's report (hil.rig.nodes.VcuNode.report)
+    "vcu_steps", "vcu_safe_state_steps", "vcu_held_steps", "vcu_step_median_us",
+    "vcu_step_p99_us", "vcu_rx_errors", "vcu_wall_s", "vcu_faults_frames_touched",
+    "vcu_task_period_jitter_median_us", "vcu_task_period_jitter_p99_us",
+    "vcu_task_period_jitter_max_us", "vcu_task_start_lateness_p99_us", "vcu_task_deadline_misses",
+)  # fmt: skip
+#: Counters that are left out of a summary when nothing happened: 0 then.
+ZERO_WHEN_ABSENT = ("plant_faults_frames_touched", "plant_faults_bus_frames_sent",
+                    "vcu_faults_frames_touched")  # fmt: skip
+#: Columns of a HIL run's trace (docs/architecture.md, plus the plant's fault columns).
+RECORDED_COLUMNS = (
+    "time_s", "speed_desired_kmh", "speed_kmh", "distance_m", "accel_pedal", "brake_cmd", "mode",
+    "drive_torque_demand_nm", "brake_torque_demand_nm", "alpha", "em1_torque_nm",
+    "em2_torque_nm", "em1_speed_rpm", "em2_speed_rpm", "em1_efficiency", "em2_efficiency",
+    "em1_power_kw", "em2_power_kw", "em1_loss_kw", "em2_loss_kw", "friction_brake_power_kw",
+    "hyd_brake_front_nm", "hyd_brake_rear_nm", "battery_power_kw", "battery_current_a",
+    "battery_voltage_v", "soc", "vcu_compute_us", "drivetrain_loss_kw", "road_load_power_kw",
+    "kinetic_power_kw", "battery_joule_kw", "brake_fallback", "fallback", "e2e_VCU_TorqueCmd",
+    "e2e_VCU_BrakeCmd", "e2e_VCU_Status", "e2e_VCU_Demand",
+    "step_wall_s",  # hil test: wall time of each step (lock-step: the VCU's answer time in it)
+)  # fmt: skip
+#: Columns derived from the recorded ones for criteria (see :func:`derived_columns`).
+DERIVED_COLUMNS = {
+    "speed_error_kmh": "speed_kmh - speed_desired_kmh",
+    "motor_loss_kw": "em1_loss_kw + em2_loss_kw",
+    "motor_torque_nm": "em1_torque_nm + em2_torque_nm",
+    "safe_state": "mode is the safe state (15) or the plant had no valid command (fallback)",
+    "in_fault": "a declared fault's window covers the step (the fault column is not empty)",
+}
+TRACE_COLUMNS = (*RECORDED_COLUMNS, *DERIVED_COLUMNS)
+
+_CONSTANTS = {"true": True, "false": False, "True": True, "False": False, "nan": math.nan,
+              "inf": math.inf}  # fmt: skip
+_COMPARE: dict[type, Callable[[Any, Any], Any]] = {
+    ast.Lt: operator.lt, ast.LtE: operator.le, ast.Gt: operator.gt, ast.GtE: operator.ge,
+    ast.Eq: operator.eq, ast.NotEq: operator.ne,
+}  # fmt: skip
+_COMPARE_TEXT = {ast.Lt: "<", ast.LtE: "<=", ast.Gt: ">", ast.GtE: ">=", ast.Eq: "==",
+                 ast.NotEq: "!="}  # fmt: skip
+_BINARY: dict[type, Callable[[Any, Any], Any]] = {
+    ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
+    ast.Div: operator.truediv, ast.Pow: operator.pow, ast.Mod: operator.mod,
+}  # fmt: skip
+#: only between conditions inside an aggregate: element-wise and, or
+_BITWISE: dict[type, Callable[[Any, Any], Any]] = {ast.BitAnd: np.logical_and,
+                                                   ast.BitOr: np.logical_or}  # fmt: skip
+#: aggregate(column expression, from_s=..., to_s=...): one number from the trace
+AGGREGATES: dict[str, str] = {
+    "max": "largest value", "min": "smallest value", "mean": "mean", "median": "median",
+    "sum": "sum over the steps", "std": "standard deviation", "first": "value at the first step",
+    "last": "value at the last step", "count": "number of steps where a condition holds",
+    "seconds": "time in s where a condition holds", "percentile": "percentile(col, q)",
+}  # fmt: skip
+_WINDOW_KEYS = ("from_s", "to_s")
+#: named predicates: name -> (keyword parameters with defaults, what it checks)
+PREDICATES: dict[str, tuple[dict[str, float], str]] = {
+    "no_safe_state": ({}, "no step in the safe state (mode 15) or the plant's brake fallback"),
+    "no_safe_state_outside_faults": (
+        {"grace_s": 1.0},
+        "no safe-state step outside the declared faults' windows (each extended by grace_s, "
+        "the time the E2E supervision takes to recover)",
+    ),
+}
+#: the same predicates written as phrases
+_PHRASES = {
+    "no safe state": "no_safe_state",
+    "no safe state outside fault windows": "no_safe_state_outside_faults",
+    "no safe state outside faults": "no_safe_state_outside_faults",
+}
+_ALLOWED = (
+    "comparisons (< <= > >= == !=, chained), + - * / ** %, and/or/not, numbers, true/false, "
+    "summary fields, ref.<field>, abs(), min(a, b), max(a, b), aggregates of trace columns "
+    f"({', '.join(AGGREGATES)}; from_s=, to_s=), predicates ({', '.join(PREDICATES)})"
+)
+
+
+@dataclass
+class Evidence:
+    """What a criterion is evaluated on: the summary, the trace (with derived columns), the
+    reference summary, and the values the evaluation looked at (for the report)."""
+
+    summary: Mapping[str, Any]
+    trace: Mapping[str, np.ndarray] | None
+    reference: Mapping[str, Any] | None = None
+    dt_s: float = 0.1
+    seen: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class CriterionResult:
+    """A criterion's verdict: passed, the value it is about, and every value it looked at."""
+
+    text: str
+    passed: bool
+    value: Any
+    detail: str  # one line: "tracking_error_max_kmh = 2.31 (not < 2)"
+    observed: dict[str, Any]
+    fields: tuple[str, ...]
+    columns: tuple[str, ...]
+
+
+class _Invalid(Exception):
+    """A criterion that cannot be accepted; the message says why."""
+
+
+@dataclass(frozen=True)
+class Criterion:
+    """A parsed criterion: its text and syntax tree, and the names it uses."""
+
+    text: str
+    tree: ast.expr
+    fields: tuple[str, ...]  # summary fields
+    columns: tuple[str, ...]  # trace columns (recorded or derived)
+    references: tuple[str, ...]  # ref.<field>
+    predicate: str | None = None
+
+    def evaluate(self, ev: Evidence) -> CriterionResult:
+        """Evaluate on ``ev``; a missing field or trace fails the criterion with the reason."""
+        ev.seen = {}
+        try:
+            verdict = _eval(self.tree, ev, column=False)
+            value = ev.seen.get("__value__")
+            if isinstance(verdict, np.ndarray):
+                raise _Invalid("is not one true/false value")
+            passed = bool(verdict)
+        except _Missing as exc:
+            return CriterionResult(self.text, False, None, str(exc), dict(_shown(ev.seen)),
+                                   self.fields, self.columns)  # fmt: skip
+        observed = dict(_shown(ev.seen))
+        about = ev.seen.get("__about__")
+        if about is not None:
+            observed = {about: value, **{k: v for k, v in observed.items() if k != about}}
+        if "__detail__" in ev.seen:
+            detail = ev.seen["__detail__"]
+        else:
+            parts = [f"{k} = {_fmt(v)}" for k, v in observed.items()]
+            detail = parts[0] if parts else self.text
+            if len(parts) > 1:
+                detail += f" ({', '.join(parts[1:])})"
+            if not passed:
+                detail += f"; expected {self.text}"
+        return CriterionResult(self.text, passed, value, detail, observed, self.fields,
+                               self.columns)  # fmt: skip
+
+
+class _Missing(Exception):
+    """The run did not produce what the criterion needs (a field, the trace, the reference)."""
+
+
+def _shown(seen: Mapping[str, Any]) -> list[tuple[str, Any]]:
+    return [(k, v) for k, v in seen.items() if not k.startswith("__")]
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, bool | np.bool_):
+        return str(bool(v)).lower()
+    if isinstance(v, float | np.floating):
+        v = float(v)
+        if v != v or v in (math.inf, -math.inf):
+            return str(v)
+        return f"{v:.6g}"
+    return str(v)
+
+
+def parse_criterion(text: str, where: str) -> Criterion:
+    """Parse and check one criterion; HilError naming ``where``, the criterion and the problem
+    (an unknown name lists the close matches)."""
+    if not isinstance(text, str) or not text.strip():
+        raise HilError(f"{where}: a criterion must be a non-empty string, got {text!r}")
+    src = " ".join(text.split())
+    phrase = _PHRASES.get(src.lower().rstrip("."))
+    code = phrase if phrase else src
+    try:
+        tree = ast.parse(code, mode="eval").body
+    except SyntaxError as exc:
+        raise HilError(f"{where}: criterion {text!r}: not an expression ({exc.msg})") from None
+    names: dict[str, set[str]] = {"fields": set(), "columns": set(), "refs": set()}
+    try:
+        kind = _check(tree, names, column=False)
+        if kind != "bool":
+            raise _Invalid("must be a comparison or a predicate (e.g. soc_end >= 0.84)")
+    except _Invalid as exc:
+        raise HilError(f"{where}: criterion {text!r}: {exc}") from None
+    pred = tree.id if isinstance(tree, ast.Name) else None
+    if (
+        isinstance(tree, ast.Call)
+        and isinstance(tree.func, ast.Name)
+        and tree.func.id in PREDICATES
+    ):
+        pred = tree.func.id
+    return Criterion(text, tree, tuple(sorted(names["fields"])), tuple(sorted(names["columns"])),
+                     tuple(sorted(names["refs"])), pred)  # fmt: skip
+
+
+def _unknown(name: str, known: tuple[str, ...] | list[str], what: str, hint: str = "") -> _Invalid:
+    close = [] if hint else difflib.get_close_matches(name, known, n=3, cutoff=0.6)
+    msg = f"unknown {what} {name!r}"
+    if close:
+        msg += f" (close: {', '.join(close)})"
+    return _Invalid(msg + hint)
+
+
+def _check(node: ast.AST, names: dict[str, set[str]], *, column: bool) -> str:
+    """Check ``node``; its kind: 'num', 'bool' or (column context) 'array'."""
+    if isinstance(node, ast.Constant):
+        if isinstance(node.value, bool):
+            return "bool"
+        if isinstance(node.value, int | float):
+            return "num"
+        raise _Invalid(f"constant {node.value!r} is not allowed (numbers and true/false only)")
+    if isinstance(node, ast.Name):
+        n = node.id
+        if n in _CONSTANTS:
+            return "bool" if isinstance(_CONSTANTS[n], bool) else "num"
+        if column:
+            if n not in TRACE_COLUMNS:
+                hint = (
+                    " - it is a summary field; use it outside the aggregate"
+                    if n in SUMMARY_FIELDS
+                    else ""
+                )
+                raise _unknown(n, TRACE_COLUMNS, "trace column", hint)
+            names["columns"].add(n)
+            return "array"
+        if n in PREDICATES:
+            return "bool"
+        if n not in SUMMARY_FIELDS:
+            hint = (f" - it is a trace column; use an aggregate, e.g. max({n})"
+                    if n in TRACE_COLUMNS else "")  # fmt: skip
+            raise _unknown(n, [*SUMMARY_FIELDS, *PREDICATES], "summary field", hint)
+        names["fields"].add(n)
+        return "num"
+    if isinstance(node, ast.Attribute):
+        if not (isinstance(node.value, ast.Name) and node.value.id == "ref") or column:
+            raise _Invalid("only ref.<field> (the reference run's summary) may use a dot")
+        if node.attr not in REFERENCE_FIELDS:
+            raise _unknown(node.attr, REFERENCE_FIELDS, "reference field ref.")
+        names["refs"].add(node.attr)
+        return "num"
+    if isinstance(node, ast.UnaryOp):
+        k = _check(node.operand, names, column=column)
+        if isinstance(node.op, ast.Not):
+            if column:
+                raise _Invalid("inside an aggregate write ~cond instead of not cond")
+            return "bool"
+        if isinstance(node.op, ast.Invert) and column:
+            return "array"
+        if isinstance(node.op, ast.USub | ast.UAdd):
+            return k
+        raise _Invalid(f"operator {type(node.op).__name__} is not allowed; allowed: {_ALLOWED}")
+    if isinstance(node, ast.BinOp):
+        kinds = {_check(node.left, names, column=column), _check(node.right, names, column=column)}
+        if type(node.op) in _BINARY:
+            return "array" if "array" in kinds else "num"
+        if type(node.op) in _BITWISE and column:
+            return "array"
+        if type(node.op) in _BITWISE:
+            raise _Invalid("& and | combine conditions inside an aggregate; use and/or here")
+        raise _Invalid(f"operator {type(node.op).__name__} is not allowed; allowed: {_ALLOWED}")
+    if isinstance(node, ast.BoolOp):
+        if column:
+            raise _Invalid("inside an aggregate combine conditions with & and |")
+        for v in node.values:
+            _check(v, names, column=False)
+        return "bool"
+    if isinstance(node, ast.Compare):
+        if not all(type(op) in _COMPARE for op in node.ops):
+            raise _Invalid(
+                f"comparison {type(node.ops[0]).__name__} is not allowed; allowed: {_ALLOWED}"
+            )
+        kinds = {_check(x, names, column=column) for x in (node.left, *node.comparators)}
+        return "array" if "array" in kinds else "bool"
+    if isinstance(node, ast.Call):
+        return _check_call(node, names, column=column)
+    raise _Invalid(f"{type(node).__name__} is not allowed; allowed: {_ALLOWED}")
+
+
+def _check_call(node: ast.Call, names: dict[str, set[str]], *, column: bool) -> str:
+    if not isinstance(node.func, ast.Name):
+        raise _Invalid(
+            "only the functions abs, min, max, the aggregates and predicates are allowed"
+        )
+    fn, args, kws = node.func.id, node.args, node.keywords
+    if any(k.arg is None for k in kws) or any(isinstance(a, ast.Starred) for a in args):
+        raise _Invalid(f"{fn}(): no * or ** arguments")
+    if fn in PREDICATES:
+        params = PREDICATES[fn][0]
+        if column or args:
+            raise _Invalid(f"{fn}() takes only keyword arguments ({', '.join(params) or 'none'})")
+        for k in kws:
+            if k.arg not in params:
+                raise _Invalid(
+                    f"{fn}() has no parameter {k.arg!r} (expected: {', '.join(params) or 'none'})"
+                )
+            _number_literal(k.value, f"{fn}({k.arg}=...)")
+        return "bool"
+    if fn == "abs":
+        if len(args) != 1 or kws:
+            raise _Invalid("abs() takes one argument")
+        return _check(args[0], names, column=column)
+    if fn in ("min", "max") and len(args) >= 2:
+        if kws:
+            raise _Invalid(f"{fn}(a, b, ...) of numbers takes no keywords")
+        kinds = {_check(a, names, column=column) for a in args}
+        if "array" in kinds:
+            raise _Invalid(f"{fn}(a, b) compares numbers; for a column use {fn}(column)")
+        return "num"
+    if fn in AGGREGATES:
+        if column:
+            raise _Invalid(f"{fn}() cannot be nested inside another aggregate")
+        want = 2 if fn == "percentile" else 1
+        if len(args) != want:
+            usage = "percentile(column, q)" if fn == "percentile" else f"{fn}(column)"
+            raise _Invalid(f"{fn}() takes {want} argument(s): {usage}")
+        for k in kws:
+            if k.arg not in _WINDOW_KEYS:
+                raise _Invalid(f"{fn}() has no parameter {k.arg!r} (expected: from_s, to_s)")
+            _number_literal(k.value, f"{fn}({k.arg}=...)")
+        if fn == "percentile":
+            q = _number_literal(args[1], "percentile(column, q)")
+            if not 0 <= q <= 100:
+                raise _Invalid(f"percentile q = {q:g}: expected 0..100")
+        if _check(args[0], names, column=True) != "array":
+            raise _Invalid(f"{fn}() needs a trace column, e.g. {fn}(speed_kmh)")
+        return "num"
+    known = ["abs", "min", "max", *AGGREGATES, *PREDICATES]
+    raise _unknown(fn, known, "function")
+
+
+def _number_literal(node: ast.AST, what: str) -> float:
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub):
+        return -_number_literal(node.operand, what)
+    if (
+        isinstance(node, ast.Constant)
+        and isinstance(node.value, int | float)
+        and not isinstance(node.value, bool)
+    ):
+        return float(node.value)
+    raise _Invalid(f"{what}: expected a number")
+
+
+# --------------------------------------------------------------------------------------------
+# evaluation
+
+
+def _source(node: ast.AST) -> str:
+    return ast.unparse(node)
+
+
+def _constant(node: ast.AST) -> bool:
+    if isinstance(node, ast.UnaryOp):
+        return _constant(node.operand)
+    return isinstance(node, ast.Constant) or (isinstance(node, ast.Name) and node.id in _CONSTANTS)
+
+
+def _eval(node: ast.AST, ev: Evidence, *, column: bool, mask: np.ndarray | None = None) -> Any:
+    if isinstance(node, ast.Constant):
+        return node.value
+    if isinstance(node, ast.Name):
+        n = node.id
+        if n in _CONSTANTS:
+            return _CONSTANTS[n]
+        if column:
+            if ev.trace is None:
+                raise _Missing(f"no trace: the run did not complete ({n} not available)")
+            col = np.asarray(ev.trace[n])
+            return col if mask is None else col[mask]
+        if n in PREDICATES:
+            return _predicate(n, {}, ev)
+        if n not in ev.summary:
+            why = (
+                " (the builtin VCU reports vcu_* figures; a foreign VCU does not)"
+                if n.startswith("vcu_")
+                else ""
+            )
+            raise _Missing(f"{n}: not in this run's summary{why}")
+        v = ev.summary[n]
+        ev.seen.setdefault(n, v)
+        return math.nan if v is None else v
+    if isinstance(node, ast.Attribute):
+        key = f"ref.{node.attr}"
+        if ev.reference is None:
+            raise _Missing(f"{key}: no reference run")
+        v = ev.reference.get(node.attr)
+        ev.seen.setdefault(key, v)
+        return math.nan if v is None else v
+    if isinstance(node, ast.UnaryOp):
+        v = _eval(node.operand, ev, column=column, mask=mask)
+        if isinstance(node.op, ast.Not):
+            return not bool(v)
+        if isinstance(node.op, ast.Invert):
+            return np.logical_not(v)
+        return -v if isinstance(node.op, ast.USub) else +v
+    if isinstance(node, ast.BinOp):
+        a = _eval(node.left, ev, column=column, mask=mask)
+        b = _eval(node.right, ev, column=column, mask=mask)
+        if type(node.op) in _BITWISE:
+            return _BITWISE[type(node.op)](a, b)
+        if not column:  # as floats: 10 ** 10 ** 10 must not become a huge integer
+            a, b = float(a), float(b)
+            try:
+                return _BINARY[type(node.op)](a, b)
+            except ZeroDivisionError:
+                return math.nan
+            except OverflowError:
+                return math.inf
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            return _BINARY[type(node.op)](np.asarray(a, dtype=float), np.asarray(b, dtype=float))
+    if isinstance(node, ast.BoolOp):
+        vals = []
+        for v in node.values:
+            vals.append(bool(_eval(v, ev, column=False)))
+            if isinstance(node.op, ast.And) and not vals[-1]:
+                return False
+            if isinstance(node.op, ast.Or) and vals[-1]:
+                return True
+        return isinstance(node.op, ast.And)
+    if isinstance(node, ast.Compare):
+        operands = [node.left, *node.comparators]
+        vals = [_eval(x, ev, column=column, mask=mask) for x in operands]
+        if not column and "__value__" not in ev.seen:
+            # the value a criterion is about: its first operand that is not a constant
+            about = next((i for i, x in enumerate(operands) if not _constant(x)), 0)
+            ev.seen["__value__"] = vals[about]
+            ev.seen["__about__"] = _source(operands[about])
+        left = vals[0]
+        result: Any = True
+        for op, right in zip(node.ops, vals[1:], strict=True):
+            r = _COMPARE[type(op)](left, right)
+            result = np.logical_and(result, r) if column else (result and bool(r))
+            left = right
+        return result
+    if isinstance(node, ast.Call):
+        return _eval_call(node, ev, column=column, mask=mask)
+    raise _Missing(f"cannot evaluate {type(node).__name__}")  # unreachable after _check
+
+
+def _eval_call(node: ast.Call, ev: Evidence, *, column: bool, mask: np.ndarray | None) -> Any:
+    fn = node.func.id  # type: ignore[attr-defined]
+    kws = {k.arg: _number_literal(k.value, fn) for k in node.keywords}
+    if fn in PREDICATES:
+        return _predicate(fn, kws, ev)
+    if fn == "abs":
+        return np.abs(_eval(node.args[0], ev, column=column, mask=mask))
+    if fn in ("min", "max") and len(node.args) >= 2:
+        vals = [_eval(a, ev, column=column, mask=mask) for a in node.args]
+        return min(vals) if fn == "min" else max(vals)
+    # an aggregate of the trace
+    if ev.trace is None:
+        raise _Missing(f"no trace: the run did not complete ({_source(node)} not available)")
+    t = np.asarray(ev.trace["time_s"])
+    win = np.ones(len(t), dtype=bool)
+    if "from_s" in kws:
+        win &= t >= kws["from_s"] - 1e-9
+    if "to_s" in kws:
+        win &= t <= kws["to_s"] + 1e-9
+    x = np.asarray(_eval(node.args[0], ev, column=True, mask=win))
+    if x.ndim == 0:
+        x = np.full(int(win.sum()), x)
+    value = _aggregate(fn, x, ev.dt_s, node)
+    ev.seen.setdefault(_source(node), value)
+    return value
+
+
+def _aggregate(fn: str, x: np.ndarray, dt_s: float, node: ast.Call) -> float:
+    if fn in ("count", "seconds"):
+        n = int(np.count_nonzero(x.astype(bool)))
+        return n if fn == "count" else n * dt_s
+    if fn == "sum":
+        return float(np.nansum(x.astype(float)))
+    if x.size == 0:
+        return math.nan
+    xf = x.astype(float)
+    if fn == "first":
+        return float(xf[0])
+    if fn == "last":
+        return float(xf[-1])
+    if fn == "percentile":
+        return float(np.nanpercentile(xf, _number_literal(node.args[1], "q")))
+    f = {"max": np.nanmax, "min": np.nanmin, "mean": np.nanmean, "median": np.nanmedian,
+         "std": np.nanstd}[fn]  # fmt: skip
+    if np.isnan(xf).all():
+        return math.nan
+    return float(f(xf))
+
+
+def _predicate(name: str, kws: Mapping[str, float], ev: Evidence) -> bool:
+    params = {**PREDICATES[name][0], **kws}
+    if ev.trace is None:
+        raise _Missing(f"no trace: the run did not complete ({name} cannot be checked)")
+    safe = np.asarray(ev.trace["safe_state"], dtype=bool)
+    t = np.asarray(ev.trace["time_s"])
+    where = ""
+    if name == "no_safe_state_outside_faults":
+        covered = _extend(np.asarray(ev.trace["in_fault"], dtype=bool), ev.dt_s, params["grace_s"])
+        bad = safe & ~covered
+        where = " outside fault windows"
+    else:
+        bad = safe
+    n = int(np.count_nonzero(bad))
+    ev.seen["__value__"] = n
+    ev.seen[f"{name} steps"] = n
+    if n:
+        first = float(t[np.flatnonzero(bad)[0]])
+        ev.seen["__detail__"] = (
+            f"{n} steps in the safe state{where}, the first at t = {first:.1f} s"
+        )
+    else:
+        ev.seen["__detail__"] = f"no step in the safe state{where}"
+    return n == 0
+
+
+def _extend(mask: np.ndarray, dt_s: float, after_s: float) -> np.ndarray:
+    """The steps of ``mask`` and the ``after_s`` seconds after each of them."""
+    if not mask.any() or after_s <= 0:
+        return mask
+    kernel = np.ones(int(round(after_s / dt_s)) + 1)
+    return np.convolve(mask.astype(float), kernel)[: len(mask)] > 0
+
+
+def derived_columns(trace: Any) -> dict[str, np.ndarray]:
+    """The trace's columns as arrays, with :data:`DERIVED_COLUMNS` added."""
+    cols = {c: np.asarray(trace[c]) for c in trace.columns}
+    n = len(trace)
+    cols["speed_error_kmh"] = cols["speed_kmh"] - cols["speed_desired_kmh"]
+    cols["motor_loss_kw"] = cols["em1_loss_kw"] + cols["em2_loss_kw"]
+    cols["motor_torque_nm"] = cols["em1_torque_nm"] + cols["em2_torque_nm"]
+    fb = cols["fallback"].astype(bool) if "fallback" in cols else np.zeros(n, dtype=bool)
+    cols["safe_state"] = (cols["mode"] == SAFE_STATE_MODE) | fb
+    if "fault" in cols:
+        cols["in_fault"] = np.array([bool(x) and x == x for x in cols["fault"]], dtype=bool)
+    else:
+        cols["in_fault"] = np.zeros(n, dtype=bool)
+    return cols
+
+
+def summary_fields(summary: Mapping[str, Any], trace_cols: Mapping[str, np.ndarray] | None,
+                   dt_s: float) -> dict[str, Any]:  # fmt: skip
+    """``summary`` with the fields a criterion may name that a run leaves implicit: the counters
+    a run leaves out when zero, the plant's E2E counts summed over the VCU messages, and the
+    safe-state time from the trace."""
+    out = dict(summary)
+    for k in ZERO_WHEN_ABSENT:
+        out.setdefault(k, 0)
+    e2e = summary.get("plant_e2e")
+    if isinstance(e2e, Mapping):
+        for k in PLANT_RX_COUNTS:
+            out.setdefault(f"plant_rx_{k}", sum(int(m.get(k, 0)) for m in e2e.values()))
+    if trace_cols is not None:
+        n = int(np.count_nonzero(trace_cols["safe_state"]))
+        out.setdefault("safe_state_steps", n)
+        out.setdefault("safe_state_s", n * dt_s)
+    return out
+
+
+_SLUG = re.compile(r"[^A-Za-z0-9_.-]+")
+
+
+def slug(text: str) -> str:
+    """``text`` as a file-name part."""
+    return _SLUG.sub("_", text).strip("_")[:60] or "criterion"
