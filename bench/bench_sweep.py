@@ -51,15 +51,19 @@ def main() -> int:
         simulate(cfg.with_overrides({"strategy.seed": seed}))
         inproc.append(time.perf_counter() - t0)
     run_s = float(np.median(inproc))
+    load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as d:
         e1, w1, sim1 = _sweep(1, args.cases, Path(d))
         en, wn, _ = _sweep(args.workers, args.cases, Path(d))
+    load1 = os.getloadavg()[0]
     thr1, thrn = args.cases / e1, args.cases / en
     ratio = thrn / thr1
     per_case = e1 / args.cases
     overhead = per_case - float(sim1.mean())
     share = overhead / run_s * 100
     print(f"## {args.cases}-case NEDC ANLPSO sweep, local engine\n")
+    print(f"{os.cpu_count()} cores; load average {load0:.1f} before, {load1:.1f} after (other "
+          "processes share the cores: a load above the core count lowers the ratio)\n")  # fmt: skip
     print("| workers | sweep s | cases/s | start + warm-up s |\n|---|---|---|---|")
     print(f"| 1 | {e1:.2f} | {thr1:.3f} | {w1:.2f} |")
     print(f"| {args.workers} | {en:.2f} | {thrn:.3f} | {wn:.2f} |")

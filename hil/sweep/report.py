@@ -58,15 +58,20 @@ def add_gap(table: pd.DataFrame, report: dict[str, Any], metric: str) -> pd.Data
 
 
 def _numeric_axes(table: pd.DataFrame, axes: list[str]) -> list[str]:
-    """Varied numbers that every case sets (a grid axis; not a list entry's own override)."""
+    """Varied numbers (not a list entry's own override: see ``_axis``)."""
     return [a for a in axes if a not in CATEGORICAL and a != "replicate"
-            and pd.api.types.is_numeric_dtype(table[a]) and table[a].notna().all()]  # fmt: skip
+            and pd.api.types.is_numeric_dtype(table[a]) and _axis(table, a)]  # fmt: skip
+
+
+def _axis(table: pd.DataFrame, col: str) -> bool:
+    """Whether a column is an axis of the summary: in a sweep of labelled list entries, an
+    override only some cases set is described by their label and is not one."""
+    return "label" not in table or col == "label" or bool(table[col].notna().all())
 
 
 def summary_table(table: pd.DataFrame, axes: list[str], metric: str) -> pd.DataFrame:
     """Mean (and spread over replicates) of the metric per combination of the varied axes."""
-    # a list entry's own overrides (set by some cases only) are described by its label
-    keys = [a for a in axes if a != "replicate" and table[a].notna().all()]
+    keys = [a for a in axes if a != "replicate" and _axis(table, a)]
     cols = [metric, *(c for c in ("gap_pct", DEFAULT_METRIC, "motor_loss_kwh",
                                   "vcu_compute_median_us")
                       if c in table and c != metric)]  # fmt: skip
@@ -131,6 +136,7 @@ def plot_heatmaps(table: pd.DataFrame, x: str, y: str, metric: str, path: Path) 
 
     groups = [k for k in ("cycle.name", "row") if k in table and table[k].nunique() > 1]
     panels = list(table.groupby(groups, sort=False)) if groups else [("all", table)]
+    panels = [(n, g) for n, g in panels if g[[x, y]].notna().all(axis=1).any()]
     ncol = min(len(panels), 3)
     nrow = int(np.ceil(len(panels) / ncol))
     fig, axes = plt.subplots(nrow, ncol, figsize=(5 * ncol, 4 * nrow), squeeze=False)
