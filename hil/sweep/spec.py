@@ -320,7 +320,8 @@ def spec_from_cli(sets: list[str], *, cycles: str | None = None, strategies: str
         grid["seed"] = list(range(seeds))
     if not grid:
         raise HilError("hil sweep: give a spec file, or at least one axis (--set key=lo:hi:n)")
-    auto = "_".join(k.rsplit(".", 1)[-1] for k in grid)
+    named = [k for k in grid if "." in k] or list(grid)  # the --set axes name it, else the rest
+    auto = "_".join(k.rsplit(".", 1)[-1] for k in named)
     raw = {"sweep": {"name": name or auto, "seed": sweep_seed, "mode": mode},
            "base": base, "grid": grid}  # fmt: skip
     if config:
