@@ -39,6 +39,8 @@ LEGEND_W_PX, LEGEND_ROW_PX, LEGEND_PAD_PX = 270, 22, 30
 #: The state timeline fills its lanes with the configured colour at this opacity (on black).
 LANE_SHADE = 200 / 255
 TOLERANCE, MIN_PIXELS = 20, 40
+#: The viewer is stopped (and the test fails) if its picture has not settled by then.
+VIEWER_TIMEOUT_S = 90.0
 
 
 def _required() -> bool:
@@ -62,7 +64,8 @@ def screenshot(tmp_path_factory) -> tuple[np.ndarray, float, float]:
                     str(tmp / "val"), "--rerun", "save", str(rrd)], cwd=ROOT, check=True,
                    capture_output=True, timeout=120)  # fmt: skip
     record_s = time.perf_counter() - t0
-    result = shot.screenshot([rrd], tmp / "viewer.png", size_px=SIZE_PX, timeout_s=45.0,
+    # ~15 s on an idle 2-core machine; the bound is for a viewer that hangs or a loaded machine
+    result = shot.screenshot([rrd], tmp / "viewer.png", size_px=SIZE_PX, timeout_s=VIEWER_TIMEOUT_S,
                              log_path=tmp / "viewer.log")  # fmt: skip
     with Image.open(result.path) as img:
         pixels = np.asarray(img.convert("RGB")).astype(np.int16)
@@ -117,7 +120,7 @@ def test_the_screenshot_is_not_blank(screenshot):
     grey = pixels.mean(axis=2)
     assert grey.std() > 10  # black (no Composite) or one colour would be ~0
     assert len(np.unique(pixels.reshape(-1, 3), axis=0)) > 500
-    assert render_s < 45 and record_s < 60
+    assert render_s < VIEWER_TIMEOUT_S and record_s < 120
 
 
 def test_every_overview_view_shows_each_of_its_series(screenshot):

@@ -265,7 +265,12 @@ def trace_states(
     for entity, values in series.items():
         lane = state_lane(entity)
         if lane is not None:
-            out[entity] = state_changes(t[ok], [lane.name(v) for v in values[ok]])
+            v = values[ok]
+            finite = np.isfinite(v)
+            codes, index = np.unique(np.where(finite, v, 0.0), return_inverse=True)
+            names = np.array([lane.name(c) for c in codes], dtype=object)[index]
+            names[~finite] = ""
+            out[entity] = state_changes(t[ok], names)
     if trace is not None and FAULT_COLUMN in trace.columns:
         names = ["" if not isinstance(s, str) else s for s in trace[FAULT_COLUMN]]
         out[FAULT_ENTITY] = state_changes(t[ok], np.asarray(names, dtype=object)[ok])
@@ -693,10 +698,11 @@ def log_trace(
             rec.send_columns(entity, indexes=index, columns=rr.StateChange.columns(state=names))
 
     t_ok = np.isfinite(t)
+    times = t[t_ok]  # one array for every entity (the native writer converts it once)
     sent = 0
     for entity, values in series.items():
         if np.isfinite(values[t_ok]).any():
-            send(entity, TIMELINE, t[t_ok], values[t_ok])
+            send(entity, TIMELINE, times, values[t_ok])
             sent += 1
     for entity, (times, names) in trace_states(t, series, trace).items():
         if any(names):

@@ -243,6 +243,7 @@ class NativeRecording:
                                       make_default=False, make_thread_default=False,
                                       default_enabled=enabled, send_properties=True)  # fmt: skip
         self.recording_id = recording_id
+        self._last_times: tuple[np.ndarray, pa.Array] | None = None
         if not enabled:
             return
         blueprint = rb.new_blueprint(application_id=app_id, make_default=False,
@@ -278,7 +279,7 @@ class NativeRecording:
             return
         import pyarrow as pa
 
-        times = _durations(time_s)
+        times = self._times(time_s)
         flat = pa.array(np.asarray(values, dtype=np.float64), pa.float64())
         offsets = pa.array(np.arange(len(flat) + 1, dtype=np.int32), pa.int32())
         column = pa.ListArray.from_arrays(offsets, flat)
@@ -296,9 +297,19 @@ class NativeRecording:
 
         flat = pa.array([str(n) for n in names], pa.string())
         offsets = pa.array(np.arange(len(flat) + 1, dtype=np.int32), pa.int32())
-        self._rb.send_arrow_chunk(entity, timelines={timeline: _durations(time_s)},
+        self._rb.send_arrow_chunk(entity, timelines={timeline: self._times(time_s)},
                                   components={self._states: pa.ListArray.from_arrays(offsets, flat)},
                                   recording=self.inner)  # fmt: skip
+
+    def _times(self, time_s: np.ndarray) -> pa.Array:
+        """:func:`_durations` of ``time_s``, converted once for consecutive calls with the same
+        array (``log_trace`` sends every entity of a trace on one time array)."""
+        last = self._last_times
+        if last is not None and last[0] is time_s:
+            return last[1]
+        times = _durations(time_s)
+        self._last_times = (time_s, times)
+        return times
 
     def flush(self, timeout_sec: float = 10.0) -> None:
         """Block until everything reached the sinks (RuntimeError past ``timeout_sec``)."""

@@ -4,7 +4,8 @@ The recipe (issue 14): an X server in memory (``Xvfb``, started with ``-extensio
 without it every screenshot is black), the viewer on Vulkan (``WGPU_BACKEND=vulkan``) through
 Mesa's software driver (lavapipe), ``rerun FILE.rrd`` in a window the size of the screen, and
 ``import -window root`` (ImageMagick) once the picture has stopped changing. Debian packages:
-xvfb mesa-vulkan-drivers libvulkan1 libxkbcommon-x11-0 imagemagick.
+xvfb mesa-vulkan-drivers libvulkan1 libxkbcommon-x11-0 libxcursor1 libxi6 imagemagick
+(:data:`DEBIAN_PACKAGES`).
 
 Everything started here is bounded in time and stopped in a ``finally``: the viewer and the X
 server never outlive :func:`screenshot`.
@@ -18,6 +19,7 @@ import os
 import re
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -27,12 +29,19 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from hil.errors import HilError
 
 #: Screen (and viewer window) size of the screenshots, pixels.
 DEFAULT_SIZE_PX = (1600, 1000)
 #: Packages the recipe needs on Debian (CI installs them).
-DEBIAN_PACKAGES = ("xvfb", "mesa-vulkan-drivers", "libvulkan1", "libxkbcommon-x11-0", "imagemagick")
+DEBIAN_PACKAGES = ("xvfb", "mesa-vulkan-drivers", "libvulkan1", "libxkbcommon-x11-0", "libxcursor1",
+                   "libxi6", "imagemagick")  # fmt: skip
+#: Shared libraries the viewer loads at run time (dlopen: ldd does not list them) -> package.
+VIEWER_LIBRARIES = (("libvulkan.so.1", "libvulkan1"), ("libX11-xcb.so.1", "libx11-xcb1"),
+                    ("libxkbcommon-x11.so.0", "libxkbcommon-x11-0"),
+                    ("libXcursor.so.1", "libxcursor1"), ("libXi.so.6", "libxi6"))  # fmt: skip
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,8 +78,9 @@ def missing() -> str | None:
             return f"{tool} not found (Debian package {package})"
     if _lavapipe_icd() is None:
         return "Mesa's software Vulkan driver not found (Debian package mesa-vulkan-drivers)"
-    if not glob.glob("/usr/lib/*/libvulkan.so.1") and not glob.glob("/usr/lib/libvulkan.so.1"):
-        return "libvulkan.so.1 not found (Debian package libvulkan1)"
+    for library, package in VIEWER_LIBRARIES:
+        if not glob.glob(f"/usr/lib/*/{library}") and not glob.glob(f"/usr/lib/{library}"):
+            return f"{library} not found (Debian package {package})"
     try:
         import rerun  # noqa: F401
     except ImportError:
@@ -133,13 +143,13 @@ def _grab(display: str, out: Path, timeout_s: float = 20.0) -> bytes:
         return hashlib.sha256(img.convert("RGB").tobytes()).digest()
 
 
-def _blank(path: Path) -> bool:
-    """True when the image is one colour (black before the first frame, or the welcome fade)."""
+def _color_fraction(path: Path) -> float:
+    """Share of the pixels that are coloured (max - min channel > 60), not grey or black."""
     from PIL import Image
 
     with Image.open(path) as img:
-        lo, hi = img.convert("L").getextrema()
-    return hi - lo < 16
+        rgb = np.asarray(img.convert("RGB"), dtype=np.int16)
+    return float(((rgb.max(axis=2) - rgb.min(axis=2)) > 60).mean())
 
 
 def _last_line(path: str | Path) -> str:
@@ -151,6 +161,12 @@ def _last_line(path: str | Path) -> str:
     lines = [re.sub(r"\x1b\[[0-9;]*m", "", line).strip() for line in lines]
     lines = [line for line in lines if line]
     return lines[-1][-300:] if lines else "empty log"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 
 @dataclass
@@ -171,22 +187,32 @@ class Viewer:
                            f"{_last_line(self.log_path)}")  # fmt: skip
         return _grab(self.display, Path(out))
 
-    def settle(self, out: str | Path, *, timeout_s: float = 45.0, settle_s: float = 2.0) -> Shot:
-        """Grab every ``settle_s`` until two grabs are the same and not blank, then keep that
-        one in ``out``; :class:`HilError` past ``timeout_s`` from the viewer's start."""
+    def settle(
+        self,
+        out: str | Path,
+        *,
+        timeout_s: float = 45.0,
+        settle_s: float = 1.5,
+        stable_grabs: int = 3,
+        min_color_fraction: float = 0.002,
+    ) -> Shot:
+        """Grab every ``settle_s`` until ``stable_grabs`` grabs in a row are the same and at
+        least ``min_color_fraction`` of the pixels are coloured (plotted data, not the grey
+        chrome: the viewer shows empty views while it still loads), then keep the last one in
+        ``out``; :class:`HilError` past ``timeout_s`` from the viewer's start."""
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)
         frame = out.with_name(f".{out.name}.grab.png")
-        last, frames = b"", 0
+        last, same, frames = b"", 0, 0
         try:
             while True:
                 digest = self.grab(frame)
                 frames += 1
-                if digest == last and not _blank(frame):
-                    shutil.copyfile(frame, out)
-                    size = _size_of(out)
-                    return Shot(out, size, time.monotonic() - self.started, frames)
+                same = same + 1 if digest == last else 1
                 last = digest
+                if same >= stable_grabs and _color_fraction(frame) >= min_color_fraction:
+                    shutil.copyfile(frame, out)
+                    return Shot(out, _size_of(out), time.monotonic() - self.started, frames)
                 if time.monotonic() - self.started > timeout_s:
                     raise HilError(
                         f"viewer screenshot: the picture did not settle within {timeout_s:g} s"
@@ -230,7 +256,10 @@ def viewer(
                "XDG_DATA_HOME": str(home / ".local/share"),
                "XDG_CONFIG_HOME": str(home / ".config"), "XDG_CACHE_HOME": str(home / ".cache")}  # fmt: skip
         env.pop("WAYLAND_DISPLAY", None)
-        listen = ["--bind", "127.0.0.1", "--port", str(port)] if port else ["--port", "auto"]
+        # its own port on the loopback (not 9876, which a person's viewer or a test may use)
+        listen = ["--bind", "127.0.0.1", "--port", str(port or _free_port())]
+        subprocess.run([*viewer_command(), "analytics", "disable"], env=env, timeout=30,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
         cmd = [*viewer_command(), *listen, "--hide-welcome-screen",
                "--window-size", f"{w}x{h}", *map(str, files)]  # fmt: skip
         log = Path(log_path) if log_path is not None else Path(tmp) / "viewer.log"
@@ -249,14 +278,13 @@ def screenshot(
     *,
     size_px: tuple[int, int] = DEFAULT_SIZE_PX,
     timeout_s: float = 45.0,
-    settle_s: float = 2.0,
-    min_wait_s: float = 4.0,
+    min_wait_s: float = 6.0,
     log_path: str | Path | None = None,
 ) -> Shot:
     """Open ``recordings`` in the native viewer under Xvfb and save a screenshot to ``out``
-    (PNG) once two grabs ``settle_s`` apart are the same and not blank, at least ``min_wait_s``
-    after the start; :class:`HilError` if that does not happen within ``timeout_s``. The viewer
-    and its X server are stopped before this returns."""
+    (PNG) once the picture has settled (:meth:`Viewer.settle`), at least ``min_wait_s`` after
+    the start; :class:`HilError` if that does not happen within ``timeout_s``. The viewer and
+    its X server are stopped before this returns."""
     with viewer(recordings, size_px=size_px, log_path=log_path) as v:
         time.sleep(min(min_wait_s, timeout_s))
-        return v.settle(out, timeout_s=timeout_s, settle_s=settle_s)
+        return v.settle(out, timeout_s=timeout_s)
