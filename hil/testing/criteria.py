@@ -65,23 +65,24 @@ SUMMARY_FIELDS = (
     # the plant side of a HIL run (hil.rig.nodes.PlantNode.report)
     "steps", "hil_wall_s", "x_real_time", "plant_fallback_steps", "plant_held_steps",
     "plant_late_commands", "plant_rx_errors", "plant_faults_frames_touched",
-    "plant_faults_bus_frames_sent",
+    "plant_faults_bus_frames_sent", "plant_frames_sent",
     *(f"plant_rx_{k}" for k in PLANT_RX_COUNTS),
     # real-time clock only
     "plant_frame_period_jitter_median_us", "plant_frame_period_jitter_p99_us",
     "plant_frame_period_jitter_max_us", "plant_frame_start_lateness_p99_us",
     "plant_frame_deadline_misses",
     # hil test: what it saw of the VCU and the trace
-    "vcu_startup_s", "safe_state_steps", "safe_state_s",
+    "vcu_startup_s", "vcu_exit", "safe_state_steps", "safe_state_s",
     # the builtin VCU's report (hil.rig.nodes.VcuNode.report)
     "vcu_steps", "vcu_safe_state_steps", "vcu_held_steps", "vcu_step_median_us",
-    "vcu_step_p99_us", "vcu_rx_errors", "vcu_wall_s", "vcu_faults_frames_touched",
+    "vcu_step_p99_us", "vcu_rx_errors", "vcu_wall_s", "vcu_faults_frames_touched", "vcu_frames_sent",
     "vcu_task_period_jitter_median_us", "vcu_task_period_jitter_p99_us",
     "vcu_task_period_jitter_max_us", "vcu_task_start_lateness_p99_us", "vcu_task_deadline_misses",
 )  # fmt: skip
 #: Counters that are left out of a summary when nothing happened: 0 then.
 ZERO_WHEN_ABSENT = ("plant_faults_frames_touched", "plant_faults_bus_frames_sent",
                     "vcu_faults_frames_touched")  # fmt: skip
+_VCU_MESSAGES = ("VCU_TorqueCmd", "VCU_BrakeCmd", "VCU_Status", "VCU_Demand")  # hil.rig.nodes
 #: Columns of a HIL run's trace (docs/architecture.md, plus the plant's fault columns).
 RECORDED_COLUMNS = (
     "time_s", "speed_desired_kmh", "speed_kmh", "distance_m", "accel_pedal", "brake_cmd", "mode",
@@ -90,8 +91,9 @@ RECORDED_COLUMNS = (
     "em1_power_kw", "em2_power_kw", "em1_loss_kw", "em2_loss_kw", "friction_brake_power_kw",
     "hyd_brake_front_nm", "hyd_brake_rear_nm", "battery_power_kw", "battery_current_a",
     "battery_voltage_v", "soc", "vcu_compute_us", "drivetrain_loss_kw", "road_load_power_kw",
-    "kinetic_power_kw", "battery_joule_kw", "brake_fallback", "fallback", "e2e_VCU_TorqueCmd",
-    "e2e_VCU_BrakeCmd", "e2e_VCU_Status", "e2e_VCU_Demand",
+    "kinetic_power_kw", "battery_joule_kw", "brake_fallback", "fallback",
+    # per VCU message: E2E state (E2EState) and the period's status (FrameStatus)
+    *(f"e2e_{m}" for m in _VCU_MESSAGES), *(f"e2e_status_{m}" for m in _VCU_MESSAGES),
     "step_wall_s",  # hil test: wall time of each step (lock-step: the VCU's answer time in it)
 )  # fmt: skip
 #: Columns derived from the recorded ones for criteria (see :func:`derived_columns`).

@@ -140,13 +140,15 @@ def _shade(ax: Any, t: np.ndarray, mask: np.ndarray, **kw: Any) -> None:
 
 def write_junit(cases: Sequence[CaseResult], path: Path, *, suite: str = "hil test") -> None:
     """JUnit XML: one <testcase> per scenario; a failed one has a <failure> whose message is
-    its first failed criterion with the value and the recording folder, the text all of them."""
-    failures = sum(not c.passed for c in cases)
+    its first failed criterion with the value and the recording folder, the text all of them
+    (an <error> when the harness could not run the case)."""
+    errors = sum(c.error for c in cases)
+    failures = sum(not c.passed for c in cases) - errors
     total = sum(c.wall_s for c in cases)
     root = ET.Element("testsuites", name=suite, tests=str(len(cases)), failures=str(failures),
-                      errors="0", time=f"{total:.3f}")  # fmt: skip
+                      errors=str(errors), time=f"{total:.3f}")  # fmt: skip
     ts = ET.SubElement(root, "testsuite", name=suite, tests=str(len(cases)),
-                       failures=str(failures), errors="0", skipped="0", time=f"{total:.3f}",
+                       failures=str(failures), errors=str(errors), skipped="0", time=f"{total:.3f}",
                        timestamp=datetime.datetime.now().isoformat(timespec="seconds"),
                        hostname=socket.gethostname())  # fmt: skip
     for c in cases:
@@ -158,7 +160,8 @@ def write_junit(cases: Sequence[CaseResult], path: Path, *, suite: str = "hil te
         if not c.passed:
             crit, detail = c.failures[0] if c.failures else ("run", "failed")
             head = f"criterion `{crit}`: {detail}" if crit != "run" else f"run: {detail}"
-            f = ET.SubElement(tc, "failure", message=f"{head} (recording: {c.out})",
+            f = ET.SubElement(tc, "error" if c.error else "failure",
+                              message=f"{head} (recording: {c.out})",
                               type="run" if crit == "run" else "criterion")  # fmt: skip
             f.text = c.report
         out = [f"recording: {c.out}"]

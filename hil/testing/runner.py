@@ -100,6 +100,7 @@ class CaseResult:
     wall_s: float = 0.0
     summary: dict[str, Any] = field(default_factory=dict)
     plots: list[Path] = field(default_factory=list)  # one per failed criterion
+    error: bool = False  # the harness could not run the case (not a verdict on the VCU)
 
     @property
     def failures(self) -> list[tuple[str, str]]:
@@ -210,9 +211,33 @@ class VcuProcess:
         return None if self.proc is None else self.proc.poll()
 
     def signal(self, sig: int) -> None:
-        if self.proc is not None and self.proc.poll() is None:
+        """``sig`` to the VCU's process group (process faults)."""
+        self._signal_group(sig)
+
+    def _signal_group(self, sig: int) -> None:
+        if self.proc is not None:
             with contextlib.suppress(ProcessLookupError, PermissionError):
                 os.killpg(self.proc.pid, sig)
+
+    def _group_alive(self) -> bool:
+        if self.proc is None:
+            return False
+        self.proc.poll()  # reap the leader if it exited, so only live members count
+        try:
+            os.killpg(self.proc.pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            return True
+        return True
+
+    def _group_gone(self, timeout_s: float) -> bool:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if not self._group_alive():
+                return True
+            time.sleep(0.05)
+        return not self._group_alive()
 
     def restart(self) -> None:
         self.expected_exit = True
@@ -231,18 +256,16 @@ class VcuProcess:
             if ended:
                 with contextlib.suppress(subprocess.TimeoutExpired):
                     p.wait(timeout=EXIT_WAIT_S)
-            if p.poll() is None:
+            if p.poll() is None or self._group_alive():
+                # the whole group: a shell that did not exec may leave the VCU as its child
                 self.stopped_by = "SIGTERM"
-                self.signal(signal.SIGTERM)
-                try:
-                    p.wait(timeout=TERM_WAIT_S)
-                except subprocess.TimeoutExpired:
+                self._signal_group(signal.SIGTERM)
+                if not self._group_gone(TERM_WAIT_S):
                     self.stopped_by = "SIGKILL"
-                    self.signal(signal.SIGKILL)
-                    p.wait(timeout=10)
-            # anything else left in its process group
-            with contextlib.suppress(ProcessLookupError, PermissionError):
-                os.killpg(p.pid, signal.SIGKILL)
+                    self._signal_group(signal.SIGKILL)
+                    self._group_gone(10.0)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(timeout=10)
         for f in self._files:
             f.close()
 
@@ -377,8 +400,9 @@ def _process_actions(vcu: VcuProcess | VcuThread | ExternalVcu, plant_liveness: 
     elif isinstance(vcu, VcuProcess):
         pause = lambda: vcu.signal(signal.SIGSTOP)  # noqa: E731
         resume = lambda: vcu.signal(signal.SIGCONT)  # noqa: E731
-    else:
-        pause, resume = vcu.liveness.frozen.set, vcu.liveness.frozen.clear
+    else:  # looked up when the fault fires: a restart gives the thread a new Liveness
+        pause = lambda: vcu.liveness.frozen.set()  # noqa: E731
+        resume = lambda: vcu.liveness.frozen.clear()  # noqa: E731
     actions: dict[tuple[str, str], Callable[[], None]] = {
         ("kill", "vcu"): expected_kill,
         ("pause", "vcu"): pause,
@@ -507,8 +531,7 @@ def run_case(sc: Scenario, vcu: VcuSpec, bus: CaseBus, out: Path, *,
     trace.to_parquet(out / "trace.parquet", index=False)
     cols = derived_columns(trace)
     fields = summary_fields(summary, cols, cfg.dt_s)
-    for k in ("safe_state_steps", "safe_state_s"):
-        summary[k] = fields[k]
+    summary.update({k: v for k, v in fields.items() if k not in summary})  # the derived ones
     write_json(out / "summary.json", summary)
     info.status, info.summary = "completed", summary
     info.write()
@@ -601,6 +624,18 @@ def _write_faults_csv(out: Path, events: list[Any], fired: list[dict[str, Any]])
 # many cases
 
 
+def _harness_error(sc: Scenario, vcu: VcuSpec, out: Path, exc: Exception) -> CaseResult:
+    """A case that could not run: the error as its reason (JUnit <error>), the traceback kept."""
+    import traceback
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "harness-error.txt").write_text("".join(traceback.format_exception(exc)))
+    text = str(exc) if isinstance(exc, HilError) else f"{type(exc).__name__}: {exc}"
+    log.error("scenario %s: %s", sc.name, text)
+    return CaseResult(sc.name, sc.path, False, out, vcu.text, "", reason=f"harness error: {text}",
+                      error=True)  # fmt: skip
+
+
 def case_folders(scenarios: Sequence[Scenario], out: Path) -> list[Path]:
     """One folder per case, named after the scenario (made unique)."""
     seen: dict[str, int] = {}
@@ -634,8 +669,11 @@ def run_cases(scenarios: Sequence[Scenario], plan: BusPlan, out: Path, *,
     n_jobs = 1 if not plan.parallel else max(1, min(jobs or (os.cpu_count() or 1), len(scenarios)))
 
     def one(i: int) -> CaseResult:
-        r = run_case(scenarios[i], specs[i], plan.bus_for_case(), folders[i], stop_all=stop_all,
-                     startup_timeout_s=startup_timeout_s)  # fmt: skip
+        try:
+            r = run_case(scenarios[i], specs[i], plan.bus_for_case(), folders[i],
+                         stop_all=stop_all, startup_timeout_s=startup_timeout_s)  # fmt: skip
+        except Exception as exc:  # one case's set-up or a harness bug: the others still run
+            r = _harness_error(scenarios[i], specs[i], folders[i], exc)
         if on_done is not None:
             on_done(r)
         return r

@@ -13,7 +13,8 @@ the fields a run has, so a typo fails at once and not after a run.
     vcu = "python my_vcu.py --bus {bus}"   # default VCU of this case (hil test --vcu overrides it)
     reference = "even"                     # offline builtin run whose summary is ref.<field>
     set = {"vcu.regen" = false}            # any value of the vehicle TOML
-    faults = ["drop:VCU_TorqueCmd@10+1"]   # the fault format (docs/faults.md); [[fault]] too
+    faults = ["drop:VCU_TorqueCmd@10+1"]   # the fault format (docs/faults.md); [[fault]] too;
+                                           # times are run time (a segment's run starts at 0)
     criteria = ["tracking_error_max_kmh < 2", "no safe state outside fault windows"]
 
     [initial]
@@ -254,7 +255,10 @@ def _faults(doc: dict[str, Any], path: Path, where: str) -> list[FaultSpec]:
     out = [parse_fault(s, f"{where}: faults[{i}]") for i, s in enumerate(specs)]
     if "fault" in doc:
         out += load_faults(path)
-    validate_faults(out, load_dbc())
+    try:
+        validate_faults(out, load_dbc())
+    except HilError as exc:
+        raise HilError(f"{where}: {exc}") from None
     return out
 
 

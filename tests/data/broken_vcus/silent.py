@@ -3,18 +3,20 @@
 
 from __future__ import annotations
 
-import argparse
 import signal
-import time
 
-import can
+signal.signal(signal.SIGTERM, signal.SIG_IGN)  # first of all, even before the imports
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+import can  # noqa: E402
 
 
 def main() -> int:
     p = argparse.ArgumentParser()
     p.add_argument("--bus", required=True)
     args = p.parse_args()
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     interface, _, channel = args.bus.partition(":")
     bus = can.Bus(interface=interface, channel=channel)
     print("silent_vcu: listening, never answering", flush=True)
