@@ -21,7 +21,7 @@ from hil.errors import HilError
 from hil.sim.config import load_config
 from hil.sim.offline import simulate
 from hil.sweep.calibrate import calibrate_t_switch
-from hil.sweep.case import TIMING_COLUMNS, WorkerSetup, run_case, truncate
+from hil.sweep.case import TIMING_COLUMNS, WorkerSetup, configure, init_worker, run_case, truncate
 from hil.sweep.engines import LocalEngine
 from hil.sweep.report import write_report
 from hil.sweep.run import run_sweep
@@ -95,6 +95,26 @@ def test_case_row_equals_a_direct_run() -> None:
     for k in ("consumption_kwh_per_100km", "motor_loss_kwh", "distance_km", "soc_end"):
         assert row[k] == ref[k]
     assert ref["duration_s"] == pytest.approx(SEG_S, abs=0.11)
+
+
+def test_replicates_share_a_built_config_equal_to_a_fresh_build() -> None:
+    setup = WorkerSetup()
+    init_worker(setup)
+    ov = {"cycle.name": "wltc", "strategy.name": "anlpso", "vehicle.mass_kg": 2050.0}
+    a = configure(setup, {**ov, "strategy.seed": 11})
+    b = configure(setup, {**ov, "strategy.seed": 12})
+    fresh = load_config(overrides={**ov, "strategy.seed": 12})
+    assert a.plant is b.plant  # built once
+    assert (a.strategy.seed, b.strategy.seed) == (11, 12)
+    assert b.strategy == fresh.strategy and b.plant.vehicle == fresh.plant.vehicle
+    assert b.overrides == fresh.overrides and b.raw == fresh.raw
+    seg = truncate(fresh.cycle(), 60.0)
+    assert (
+        simulate(b, seg).summary["consumption_kwh_per_100km"]
+        == simulate(fresh, seg).summary["consumption_kwh_per_100km"]
+    )
+    with pytest.raises(HilError, match="strategy.seed"):
+        configure(setup, {**ov, "strategy.seed": -1})
 
 
 def test_hil_case_equals_quantised_offline() -> None:

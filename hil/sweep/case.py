@@ -14,7 +14,7 @@ import os
 import socket
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +59,32 @@ def init_worker(setup: WorkerSetup) -> None:
     _BASE[setup] = base
 
 
+_BUILT: dict[tuple[WorkerSetup, str], RunConfig] = {}
+_BUILT_MAX = 64
+
+
+def configure(setup: WorkerSetup, overrides: dict[str, Any]) -> RunConfig:
+    """The case's configuration from the worker's base. Cases that differ only in the strategy
+    seed (replicates) share one built configuration (building one reads the motor map files,
+    ~15 ms): the seed is set on a copy."""
+    rest = {k: v for k, v in overrides.items() if k != "strategy.seed"}
+    key = (setup, json.dumps(rest, sort_keys=True, default=str))
+    cfg = _BUILT.get(key)
+    if cfg is None:
+        if len(_BUILT) >= _BUILT_MAX:
+            _BUILT.clear()
+        cfg = _BUILT[key] = _BASE[setup].with_overrides(rest)
+    if "strategy.seed" not in overrides:
+        return cfg
+    seed = overrides["strategy.seed"]
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        return _BASE[setup].with_overrides(overrides)  # the config's own error for it
+    # exactly what with_overrides would build: the seed is read into StrategyParams only
+    raw = {**cfg.raw, "strategy": {**cfg.raw["strategy"], "seed": seed}}
+    return replace(cfg, raw=raw, strategy=replace(cfg.strategy, seed=seed),
+                   overrides={**cfg.overrides, "strategy.seed": seed})  # fmt: skip
+
+
 def truncate(cycle: Cycle, max_duration_s: float | None) -> Cycle:
     """The first ``max_duration_s`` of a cycle (the whole cycle for None)."""
     if max_duration_s is None or cycle.duration_s <= max_duration_s:
@@ -88,7 +114,7 @@ def run_case(setup: WorkerSetup, case: Case) -> dict[str, Any]:
     and its row: the case's parameters, then the whole summary."""
     t0 = time.perf_counter()
     init_worker(setup)
-    cfg = _BASE[setup].with_overrides(case.overrides)
+    cfg = configure(setup, case.overrides)
     cycle = truncate(cfg.cycle(), setup.max_duration_s)
     t_sim = time.perf_counter()
     if setup.mode == "hil":
