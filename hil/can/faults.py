@@ -202,12 +202,16 @@ def _build(kind: str, target: str | None, start: float, dur: float, params: dict
         if kind == "force" and "value" not in params:
             raise HilError(f"{where}: force needs value=X (physical units)")
     for key, v in params.items():
+        if not math.isfinite(v):  # int(nan) and int(inf) raise; an infinite rate never ends
+            raise HilError(f"{where}: {key}={v:g}: expected a finite number")
         if key in ("every", "dlc", "id") and (v != int(v) or v < 0):
             raise HilError(f"{where}: {key}={v:g}: expected a whole number >= 0")
         if key == "every" and v < 1:
             raise HilError(f"{where}: every={v:g}: expected >= 1")
         if key == "dlc" and v > FRAME_LENGTH:
             raise HilError(f"{where}: dlc={v:g}: expected 0..{FRAME_LENGTH}")
+        if key == "id" and v > 0x7FF:  # bus faults send standard frames
+            raise HilError(f"{where}: id={v:g}: expected a standard 11-bit id 0..0x7ff")
         if key in ("ms", "rate_hz", "bitrate", "by") and not v > 0:
             raise HilError(f"{where}: {key}={v:g}: expected a number > 0")
         if key == "load" and not 0 < v <= 1:
@@ -244,7 +248,7 @@ def load_faults(path: str | Path) -> list[FaultSpec]:
         doc = tomllib.loads(p.read_text())
     except OSError as exc:
         raise HilError(f"--faults {p}: cannot read ({exc.strerror or exc})") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+    except (ValueError, RecursionError) as exc:  # TOML syntax, bad UTF-8, 4301+ digits, nesting
         raise HilError(f"--faults {p}: not valid TOML ({exc})") from None
     tables = doc.get("fault", [])
     if not isinstance(tables, list) or not all(isinstance(t, dict) for t in tables):
@@ -382,6 +386,8 @@ class FaultyBus(can.BusABC):
         ]
         #: frames sent by bus faults
         self.bus_fault_frames = 0
+        #: the node's own frames that went onto the bus (after drops; delayed ones when due)
+        self.frames_sent = 0
         #: whether the last send() went onto the bus at once
         self.last_send_delivered = True
         for t in self._threads:
@@ -493,6 +499,7 @@ class FaultyBus(can.BusABC):
         states = self._tx.get(msg.arbitration_id)
         if not states:
             self.bus.send(msg, timeout)
+            self.frames_sent += 1
             return
         t = self._clock()
         out, delay = self._apply(states, msg, t, "tx")
@@ -505,12 +512,14 @@ class FaultyBus(can.BusABC):
             self.last_send_delivered = False
             return
         self.bus.send(out, timeout)
+        self.frames_sent += 1
 
     def _release_tx(self) -> None:
         t = self._clock()
         while self._delayed_tx and self._delayed_tx[0][0] <= t:
             _, _, m = heapq.heappop(self._delayed_tx)
             self.bus.send(m)
+            self.frames_sent += 1
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         self._release_tx()
@@ -652,6 +661,13 @@ class FaultSet:
     @property
     def events(self) -> list[FaultEvent]:
         return list(self.faulty.events) if self.faulty is not None else []
+
+    def frames_sent(self, encoder: Any) -> int:
+        """The node's own frames that went onto the bus: counted by the FaultyBus, else every
+        frame ``encoder`` (the node's :class:`hil.can.codec.Encoder`) made."""
+        if self.faulty is not None:
+            return self.faulty.frames_sent
+        return int(sum(encoder.sent.values()))
 
     def summary(self, side: str) -> dict[str, Any]:
         """What was declared and what it did, for summary.json (keys prefixed by ``side``)."""

@@ -164,6 +164,8 @@ class PlantNode:
         self._last_good: dict[str, dict[str, float]] = {}
         self.held_steps = 0
         self.e2e_states: dict[str, list[int]] = {n: [] for n in VCU_MESSAGES}
+        #: per step, each VCU message's period status (FrameStatus): where detection shows
+        self.e2e_status: dict[str, list[int]] = {n: [] for n in VCU_MESSAGES}
         self.fallback: list[bool] = []
         self._vcu_ids = {self.enc.frame_id(n) for n in VCU_MESSAGES}
         self.plant = build_plant(cfg)
@@ -239,6 +241,7 @@ class PlantNode:
         held = False
         for n in VCU_MESSAGES:
             self.e2e_states[n].append(int(self.rx.e2e_state(n)))
+            self.e2e_status[n].append(int(self.rx.period_status(n)))
             if n in got and self.rx.usable(n):
                 out[n] = self._last_good[n] = got[n]
             elif n in self._last_good and self.rx.usable(n):
@@ -325,6 +328,7 @@ class PlantNode:
         recs: list[StepRecord] = []
         outs: list[VcuOutputs] = []
         comp: list[float] = []
+        self._played = (recs, outs, comp)
         last: StepRecord | None = None
         self._last_vcu_rx = time.monotonic()
         clock = time.monotonic
@@ -374,12 +378,21 @@ class PlantNode:
                     self.on_step(k, rec, out)
             self.outcome = "completed"
         finally:
-            self._finish(values if self.k else None)
-            wall = clock() - t0
+            if not self.liveness.killed.is_set():  # a killed process sends nothing more
+                self._finish(values if self.k else None)
+            self.wall_s = wall = clock() - t0
+        return self.result(wall)
+
+    def result(self, wall_s: float) -> tuple[Any, dict[str, Any]]:
+        """(trace, summary) of the steps played so far: the whole run, or the part before a
+        run ended early (PeerLost). Raises ValueError if no step was played."""
+        recs, outs, comp = self._played
+        if not recs:
+            raise ValueError("no step was played")
         trace = records_to_trace(recs, outs, comp)
         self._fault_columns(trace)
-        summary = summarize(trace, self.cfg, self.cfg.cycle(), self.cfg.strategy.name, wall)
-        summary.update(self.report(wall, len(recs)))
+        summary = summarize(trace, self.cfg, self.cfg.cycle(), self.cfg.strategy.name, wall_s)
+        summary.update(self.report(wall_s, len(recs)))
         return trace, summary
 
     def _fault_columns(self, trace: Any) -> None:
@@ -388,7 +401,9 @@ class PlantNode:
         trace["fallback"] = np.asarray(self.fallback[:n], dtype=bool)
         for name, states in self.e2e_states.items():
             trace[f"e2e_{name}"] = np.asarray(states[:n], dtype=np.int8)
-        trace["fault"] = self.faults.active_column(trace["time_s"].to_numpy())
+            trace[f"e2e_status_{name}"] = np.asarray(self.e2e_status[name][:n], dtype=np.int8)
+        # the faults' clock is the step's start k x dt (time_s is its end)
+        trace["fault"] = self.faults.active_column(np.arange(n) * self.dt)
 
     def _drain(self, now: float) -> dict[str, dict[str, float]]:
         """Read what is queued; the VCU messages that arrived valid, by name."""
@@ -427,6 +442,7 @@ class PlantNode:
             "plant_rx": self.rx.summary(),
             "plant_rx_errors": self.rx.stats.total_errors,
             "plant_e2e": {n: m.to_dict() for n, m in self.rx.stats.messages.items()},
+            "plant_frames_sent": self.faults.frames_sent(self.enc),
             **self.faults.summary("plant"),
         }
         if self.clock_mode == "realtime":
@@ -486,6 +502,9 @@ class VcuNode:
         self.compute_us: list[float] = []
         self.outcome = "running"
         self._last: tuple[int, dict[str, float]] | None = None
+        #: real time: the plant's step minus this node's own (from the last DYNO_Sync), so that
+        #: faults and E2E events are on the run's clock (the plant's), as in lock-step
+        self._k_offset = 0
 
     def _inputs(self, now: float) -> VcuInputs:
         """The VCU's inputs after closing the period at ``now``: the last valid values while
@@ -523,7 +542,7 @@ class VcuNode:
             self._e2e_view[n] = view
 
     def _compute(self, k: int, now: float) -> dict[str, float]:
-        self.faults.at(k * self.dt)
+        self.faults.at((k + self._k_offset) * self.dt)
         inp = self._inputs(now)
         t0 = time.perf_counter_ns()
         out = self.vcu.step(inp)
@@ -593,9 +612,13 @@ class VcuNode:
                     vtime = (k + 1) * self.dt  # frames that follow belong to the next step
             else:
                 k = 0
-                # Run at the plant's period, half a period after its frames (no phase lock).
+                # Run at the plant's period, half a period after its frames: the plant's cycle
+                # start is estimated from its DYNO_Sync frames (the earliest send time less the
+                # step's time, steps >= 1: its clock runs), and the VCU's periods are put on
+                # that grid, so that period k closes halfway between the plant's steps.
+                plant_t0: float | None = None
+                deadline = t0 + 0.5 * self.dt
                 while True:
-                    deadline = t0 + (k + 0.5) * self.dt
                     _sleep_until(deadline, clock, self.stop)
                     self.liveness.check(self.stop)
                     start = clock()
@@ -610,8 +633,16 @@ class VcuNode:
                         name = self.rx.feed(msg, start)
                         if name == SYNC:
                             started = True
-                            if int(self.rx.message_values(SYNC)["run_state"]) == END:
+                            sv = self.rx.message_values(SYNC)
+                            step = int(sv["step_counter"])
+                            self._k_offset = step - k
+                            if int(sv["run_state"]) == END:
                                 ended = True
+                            elif step >= 1:
+                                age = time.time() - msg.timestamp  # the sender's timestamp
+                                sent = clock() - (age if 0.0 <= age < 1.0 else 0.0)
+                                est = sent - step * self.dt
+                                plant_t0 = est if plant_t0 is None else min(plant_t0, est)
                     if ended:
                         break
                     limit = self.peer_timeout_s if started else self.startup_timeout_s
@@ -621,10 +652,25 @@ class VcuNode:
                         self._answer(k, self._compute(k, start))
                     self.timing.busy_s.append(clock() - start)
                     k += 1
+                    deadline = self._next_deadline(deadline, plant_t0, clock())
             self.outcome = "completed"
         finally:
             wall = clock() - t0
         return self.report(wall)
+
+    def _next_deadline(self, deadline: float, grid_t0: float | None, now: float) -> float:
+        """The real-time period after the one due at ``deadline``: one period on, moved onto
+        the plant's grid (``grid_t0`` + (j + 0.5) periods) once that is known; after an overrun
+        (a stall, SIGSTOP) the first one still ahead, so missed periods are skipped rather than
+        run back to back on frames that are not there."""
+        dt = self.dt
+        nxt = deadline + dt
+        if grid_t0 is not None:
+            nxt = grid_t0 + (round((nxt - grid_t0) / dt - 0.5) + 0.5) * dt
+        if nxt <= now:
+            base = grid_t0 if grid_t0 is not None else deadline - 0.5 * dt
+            nxt = base + (math.floor((now - base) / dt - 0.5) + 1.5) * dt
+        return nxt
 
     def report(self, wall_s: float) -> dict[str, Any]:
         """HIL figures of the VCU side."""
@@ -639,6 +685,7 @@ class VcuNode:
             "vcu_rx_errors": self.rx.stats.total_errors,
             "vcu_e2e": {n: m.to_dict() for n, m in self.rx.stats.messages.items()},
             "vcu_e2e_events": self.e2e_events,
+            "vcu_frames_sent": self.faults.frames_sent(self.enc),
             "vcu_wall_s": wall_s,
             **self.faults.summary("vcu"),
         }

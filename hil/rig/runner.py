@@ -205,8 +205,12 @@ def run_plant(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path, *, recor
     bus = open_bus(bus_spec, receive_own_messages=False)
     node: PlantNode | None = None
     try:
-        with _side_recording(cfg, bus_spec, clock, out, record) as info:
+        recorders: list[Recorder] = []
+        with _side_recording(cfg, bus_spec, clock, out, record, recorders=recorders) as info:
             info.options["faults"] = [f.to_dict() for f in faults]
+            if process is not None and ("kill", "plant") in process.actions and recorders:
+                kill = process.actions[("kill", "plant")]
+                process.actions[("kill", "plant")] = lambda: _flush(recorders) or kill()
             # What the plant's receivers saw, when faults act on frames on their way in: the
             # bus log has the wire (what the VCU sent and received), plant-rx.log the rest.
             seen = None
@@ -234,6 +238,7 @@ def run_plant(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path, *, recor
             except PeerLost as exc:
                 code, info.status, info.reason = EXIT_PEER_LOST, "interrupted", f"peer died: {exc}"
                 print(f"plant: {exc}; stopping at step {node.k}", file=sys.stderr)
+                summary = _save_partial(out, node, info.reason, process)
             except Stopped:
                 code, info.status, info.reason = EXIT_INTERRUPTED, "interrupted", "stopped"
                 print(f"plant: stopped at step {node.k}", file=sys.stderr)
@@ -246,6 +251,21 @@ def run_plant(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path, *, recor
     finally:  # a FaultyBus also stops its bus-fault threads and shuts the bus down
         (node.bus if node is not None else bus).shutdown()
     return code, summary
+
+
+def _save_partial(out: Path, node: PlantNode, reason: str,
+                  process: ProcessFaults | None) -> dict[str, Any]:  # fmt: skip
+    """trace.parquet and summary.json of the steps a plant played before its run ended early
+    (the summary says ``interrupted`` and why); {} if no step was played."""
+    try:
+        trace, summary = node.result(getattr(node, "wall_s", math.nan))
+    except ValueError:
+        return {}
+    summary.update(outcome="interrupted", interrupted=reason)
+    if process is not None:
+        summary["process_faults"] = process.fired
+    save_plant_result(out, trace, summary)
+    return summary
 
 
 def _write_fault_events(out: Path, events: list, process: ProcessFaults | None) -> None:
@@ -262,12 +282,15 @@ def _write_fault_events(out: Path, events: list, process: ProcessFaults | None) 
 
 @contextlib.contextmanager
 def _side_recording(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path | None,
-                    record: str | None, *, run_json: bool = True) -> Iterator[RunInfo]:  # fmt: skip
+                    record: str | None, *, run_json: bool = True,
+                    recorders: list[Recorder] | None = None) -> Iterator[RunInfo]:  # fmt: skip
     """One side's run.json and, with ``record`` (a log format), every frame on the bus into
     ``out``. run.json says ``running`` first; the caller sets how the side ended, an exception
     that escapes marks it interrupted; it is written after the log is flushed and closed.
     ``run_json=False`` writes none unless recording (the VCU side)."""
     recorder = Recorder(out, record) if record else None
+    if recorder is not None and recorders is not None:
+        recorders.append(recorder)
     write = run_json or recorder is not None
     info = _run_info(cfg, out if write else Path(), clock, bus_spec, recorder)  # kept in memory
     if write:
@@ -289,14 +312,46 @@ def _side_recording(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path | N
             info.write()
 
 
+def _flush(recorders: Sequence[Recorder], settle_s: float = 0.02, limit_s: float = 1.0) -> None:
+    """Before this process kills itself (a kill:plant fault): let the recorders take the frames
+    already on the bus (until none arrives for ``settle_s``), then flush them to the file, so
+    the log is complete up to the last period before the kill."""
+    end = time.monotonic() + limit_s
+    for r in recorders:
+        n = -1
+        while n != r.frames and time.monotonic() < end:
+            n = r.frames
+            time.sleep(settle_s)
+        r.flush()
+
+
+class _Forward(can.Listener):
+    """Hands frames to a recorder but leaves stopping it to its owner (Notifier.stop stops its
+    listeners: the frames still queued on the bus would then be lost)."""
+
+    def __init__(self, recorder: Recorder) -> None:
+        self.recorder = recorder
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.recorder.on_message_received(msg)
+
+    def on_error(self, exc: Exception) -> None:
+        self.recorder.on_error(exc)
+
+
 def _record_all(bus_spec: BusSpec, recorder: Recorder) -> can.Notifier:
     """A separate bus that sees every frame (both sides') feeding the recorder."""
     rbus = open_bus(bus_spec, receive_own_messages=True)
-    notifier = can.Notifier(rbus, [recorder], timeout=0.1)
+    notifier = can.Notifier(rbus, [_Forward(recorder)], timeout=0.1)
     orig_stop = notifier.stop
 
     def stop(timeout: float = 5.0) -> None:
         orig_stop(timeout)
+        # frames already on the bus that the reader had not taken yet (it may lag behind, e.g.
+        # under a flood): into the log too, so that it has every frame sent before the stop
+        with contextlib.suppress(can.CanError):
+            while (msg := rbus.recv(timeout=0.0)) is not None:
+                recorder.on_message_received(msg)
         rbus.shutdown()
 
     notifier.stop = stop  # type: ignore[method-assign]
@@ -350,9 +405,13 @@ def run_vcu(cfg: RunConfig, bus_spec: BusSpec, clock: str, *, stop: threading.Ev
 
 def run_threads(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path, *, record: str | None = "log",
                 stop: threading.Event | None = None, rerun: HilRerun | None = None,
-                faults: Sequence[FaultSpec] = ()) -> tuple[int, dict[str, Any]]:  # fmt: skip
+                faults: Sequence[FaultSpec] = (), plant_kw: dict[str, Any] | None = None,
+                vcu_kw: dict[str, Any] | None = None) -> tuple[int, dict[str, Any]]:  # fmt: skip
     """Both sides as threads of this process (python-can ``virtual`` bus). Message and bus
-    faults act on the plant's path; process faults are emulated on the sides' threads."""
+    faults act on the plant's path; process faults are emulated on the sides' threads.
+    ``plant_kw`` / ``vcu_kw`` go to the nodes (e.g. ``command_timeout_s``, ``peer_timeout_s``).
+    When the plant is killed, the VCU is left to notice it by its own peer timeout."""
+    plant_kw, vcu_kw = dict(plant_kw or {}), dict(vcu_kw or {})
     stop = stop or threading.Event()
     vcu_result: dict[str, Any] = {}
     side: dict[str, Any] = {"restarts": 0}
@@ -361,7 +420,8 @@ def run_threads(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path, *, rec
         lv = Liveness()
 
         def body() -> None:
-            code, rep = run_vcu(cfg, bus_spec, clock, stop=stop, rerun=rerun, liveness=lv)
+            code, rep = run_vcu(cfg, bus_spec, clock, stop=stop, rerun=rerun, liveness=lv,
+                                **vcu_kw)  # fmt: skip
             if rep or "vcu_exit" not in vcu_result:
                 vcu_result.update(rep, vcu_exit=code)
 
@@ -397,10 +457,17 @@ def run_threads(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path, *, rec
             actions[("pause", "plant")] = pause_plant(f)
     process = ProcessFaults(faults, actions)
     code, summary = run_plant(cfg, bus_spec, clock, out, record=record, stop=stop, rerun=rerun,
-                              faults=faults, process_faults=process, liveness=plant_lv)  # fmt: skip
-    if code != EXIT_OK:
+                              faults=faults, process_faults=process, liveness=plant_lv,
+                              **plant_kw)  # fmt: skip
+    wait_s = 10.0
+    if plant_lv.killed.is_set():  # as a real SIGKILL: the VCU finds out by its own timeout
+        wait_s += float(vcu_kw.get("peer_timeout_s", 15.0))
+    elif code != EXIT_OK:
         stop.set()
-    side["thread"].join(timeout=10)
+    side["thread"].join(timeout=wait_s)
+    if side["thread"].is_alive():
+        stop.set()
+        side["thread"].join(timeout=10)
     summary.update(vcu_result)
     if side["restarts"]:
         summary["vcu_restarts"] = side["restarts"]
@@ -411,23 +478,25 @@ def run_threads(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path, *, rec
 
 def run_processes(argv_common: list[str], bus_spec: BusSpec, clock: str, out: Path, *,
                   record: str | None, stop: threading.Event, rerun: HilRerun | None = None,
-                  faults: Sequence[FaultSpec] = ()) -> tuple[int, dict[str, Any]]:  # fmt: skip
+                  faults: Sequence[FaultSpec] = (), plant_argv: Sequence[str] = (),
+                  vcu_argv: Sequence[str] = ()) -> tuple[int, dict[str, Any]]:  # fmt: skip
     """Plant and VCU as two OS processes (``hil plant`` / ``hil vcu``); waits for both.
 
     If one side exits with a fault, the other notices through its own timeout; if the user
     interrupts, both get SIGTERM. Faults go to the plant process (``--fault``), which applies
     message and bus faults on its path and signals the VCU's pid for process faults; a VCU
     killed by a ``restart`` fault is started again here. A plant that died by a signal leaves
-    run.json marked interrupted with the reason."""
+    run.json marked interrupted with the reason. ``plant_argv`` / ``vcu_argv``: options for one
+    side only (e.g. ``--command-timeout``, ``--peer-timeout``)."""
     bus = bus_spec.argv()  # --bus SPEC and its options (bitrate, FD, driver keywords)
     base = [sys.executable, "-m", "hil.cli"]
     vcu_out = out / "vcu.json"
     rr_argv = {s: rerun.child_argv(s) if rerun is not None else [] for s in ("plant", "vcu")}
     vcu_cmd = [*base, "vcu", *bus, "--clock", clock, "--report", str(vcu_out),
-               *argv_common, *rr_argv["vcu"]]  # fmt: skip
+               *argv_common, *vcu_argv, *rr_argv["vcu"]]  # fmt: skip
     vcu = subprocess.Popen(vcu_cmd)
     plant_cmd = [*base, "plant", *bus, "--clock", clock, "--out", str(out), *argv_common,
-                 *rr_argv["plant"]]  # fmt: skip
+                 *plant_argv, *rr_argv["plant"]]  # fmt: skip
     if record:
         plant_cmd += ["--record", record]
     for f in faults:
