@@ -9,6 +9,7 @@ import os
 import subprocess
 import sys
 import time
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
@@ -160,24 +161,32 @@ def test_junit_has_one_case_per_scenario_and_failures_carry_criterion_value_fold
     assert f.message.startswith("criterion `max(speed_kmh) < 10`: max(speed_kmh) = 15")
     assert f.message.endswith(f"(recording: {tmp_path / 'out' / 'bad'})")
     assert "scenario bad: FAILED" in f.text
-    props = {p.name: p.value for p in cases["bad"][0].properties()}
+    bad_case = ET.parse(tmp_path / "junit.xml").find(".//testcase[@name='bad']")
+    props = {p.get("name"): p.get("value") for p in bad_case.iter("property")}
     assert props["vcu"] == "builtin" and props["recording"] == str(tmp_path / "out" / "bad")
     assert results[1].summary["steps"] == 200
     assert (tmp_path / "out" / "bad" / "failed-2-max_speed_kmh_10.png").is_file()
 
 
-def test_usage_errors_are_one_line(tmp_path):
+def test_usage_errors_are_one_line(tmp_path, capsys):
+    from hil.cli import main
+
+    def run(*args: str) -> tuple[int, str]:
+        code = main(["test", *args])
+        return code, capsys.readouterr().err
+
     p = tmp_path / "typo.toml"
     p.write_text('cycle = "nedc"\ncriteria = ["consumption_kwh_100km < 20"]\n')
-    r = hil_test(str(p), "--vcu", "builtin")
-    assert r.returncode == 2 and r.stderr.count("\n") == 1
-    assert r.stderr.startswith(f"error: scenario {p}: criterion 'consumption_kwh_100km < 20': "
-                               "unknown summary field 'consumption_kwh_100km' (close: "
-                               "consumption_kwh_per_100km")  # fmt: skip
-    r = hil_test(str(SCENARIO), "--vcu", "python my_vcu.py --bus {bus}", "--bus", "virtual")
-    assert r.returncode == 2
-    assert "python-can's virtual bus does not leave this process" in r.stderr
-    r = hil_test(str(SCENARIO), "--vcu", "builtin:fastest")
-    assert r.returncode == 2 and "unknown strategy 'fastest'" in r.stderr
-    r = hil_test(str(tmp_path / "none.toml"), "--vcu", "builtin")
-    assert r.returncode == 2 and "no such file or folder" in r.stderr
+    code, err = run(str(p), "--vcu", "builtin")
+    assert code == 2 and err.count("\n") == 1
+    assert err.startswith(f"error: scenario {p}: criterion 'consumption_kwh_100km < 20': "
+                          "unknown summary field 'consumption_kwh_100km' (close: "
+                          "consumption_kwh_per_100km")  # fmt: skip
+    code, err = run(str(SCENARIO), "--vcu", "python my_vcu.py --bus {bus}", "--bus", "virtual")
+    assert code == 2 and "python-can's virtual bus does not leave this process" in err
+    code, err = run(str(SCENARIO), "--vcu", "builtin:fastest")
+    assert code == 2 and "unknown strategy 'fastest'" in err
+    code, err = run(str(tmp_path / "none.toml"), "--vcu", "builtin")
+    assert code == 2 and "no such file or folder" in err
+    code, err = run(str(SCENARIO), "--vcu", "builtin", "--segment", "10-20")
+    assert code == 2 and "expected START:END in seconds" in err
