@@ -14,7 +14,7 @@ pytest_plugins = ["pytester"]
 
 ROOT = Path(__file__).resolve().parent.parent
 
-USER_TESTS = '''
+USER_TESTS = """
 import importlib.util
 import sys
 import threading
@@ -49,7 +49,7 @@ def test_my_vcu_in_this_process(hil_bus, hil_plant):
     bus.shutdown()
     assert r.passed, r.report
     assert vcu.steps == 300
-'''
+"""
 
 STRICT = """
 cycle = "nedc"
@@ -64,9 +64,11 @@ def test_a_users_own_test_file_runs_scenarios_through_the_plugin(pytester, tmp_p
     if reason:
         pytest.skip(reason)
     pytester.makepyfile(
-        test_my_vcu=USER_TESTS.format(scenario=str(ROOT / "scenarios" / "paper_even_noregen.toml"),
-                                      example=str(ROOT / "examples" / "foreign_vcu.py"),
-                                      python=sys.executable)  # fmt: skip
+        test_my_vcu=USER_TESTS.format(
+            scenario=str(ROOT / "scenarios" / "paper_even_noregen.toml"),
+            example=str(ROOT / "examples" / "foreign_vcu.py"),
+            python=sys.executable,
+        )  # fmt: skip
     )
     (pytester.path / "strict.toml").write_text(STRICT)
     keep = tmp_path / "recordings"
