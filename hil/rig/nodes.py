@@ -322,6 +322,36 @@ class PlantNode:
                 arrived.add(msg.arbitration_id)
         return got
 
+    def _await_vcu(self, values: dict[str, float]) -> dict[str, dict[str, float]]:
+        """Real time, before step 0: send step 0's frames every period until the VCU answers
+        with valid VCU_TorqueCmd, VCU_BrakeCmd and VCU_Status (a VCU boots at its own pace),
+        for at most ``startup_timeout_s``, as lock-step waits for its first answer. Returns
+        the VCU frames that arrived (step 0 applies them); raises PeerLost or Stopped."""
+        need = ("VCU_TorqueCmd", "VCU_BrakeCmd", "VCU_Status")
+        got: dict[str, dict[str, float]] = {}
+        clock = time.monotonic
+        t_start = next_send = clock()
+        while not all(n in got for n in need):
+            if self.stop.is_set():
+                raise Stopped("stop requested")
+            self.liveness.check(self.stop)
+            now = clock()
+            if now - t_start > self.startup_timeout_s:
+                raise PeerLost(
+                    f"no answer from the VCU within {self.startup_timeout_s:g} s of the first step"
+                )
+            if now >= next_send:
+                self._send_step(values)
+                next_send = max(next_send + self.dt, now)
+            msg = self.bus.recv(timeout=min(max(next_send - clock(), 0.0), 0.05))
+            if msg is None:
+                continue
+            name = self.rx.feed(msg, clock())
+            if name in VCU_MESSAGES:
+                got[name] = dict(self.rx.message_values(name))
+        self._last_vcu_rx = clock()
+        return got
+
     def run(self) -> tuple[Any, dict[str, Any]]:
         """Play the cycle; returns (trace DataFrame, summary). Raises PeerLost or Stopped."""
         state = self.plant.initial_state(self.cfg.soc0)
@@ -353,12 +383,15 @@ class PlantNode:
                         got = {}
                     cmd, out, us = self._command(self._supervised(got, k * self.dt))
                 else:
+                    if k == 0:  # the cycle clock starts at the VCU's first answer
+                        early = self._await_vcu(values)
+                        t0 = clock()
                     deadline = t0 + k * self.dt
                     _sleep_until(deadline, clock, self.stop)
                     start = clock()
                     self.timing.starts_s.append(start)
                     self.timing.lateness_s.append(start - deadline)
-                    got = self._drain(start)
+                    got = {**early, **self._drain(start)} if k == 0 else self._drain(start)
                     cmd, out, us = self._command(self._supervised(got, start))
                     self._send_step(values)
                     if start - self._last_vcu_rx > self.peer_timeout_s:
