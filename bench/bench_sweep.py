@@ -1,10 +1,11 @@
 """Sweep engine throughput and per-case overhead, measured in one run.
 
-A 40-case NEDC sweep (ANLPSO, 40 replicates: each case its own seed) runs on the local engine
+A 40-case NEDC sweep (ANLPSO, 40 vehicle masses: each case builds its own configuration and has
+its own seed) runs on the local engine
 with one worker, then with every core. Throughput is cases per second of sweep time after the
 workers are warm (their start and warm-up are shown apart). The per-case overhead is
 everything but the simulation: the one-worker sweep time per case minus the mean time inside
-``simulate`` (``sim_wall_s``), against an in-process NEDC run measured here too.
+``simulate`` (``sim_wall_s``), against that simulate time (an in-process run is shown too).
 
 Run: ``python bench/bench_sweep.py [--cases 40] [--workers N]``. Prints Markdown; exits 1 if
 a target (>= 1.8x throughput, < 5 % overhead) is missed. Not a test.
@@ -28,7 +29,9 @@ from hil.sweep.spec import spec_from_cli
 
 
 def _sweep(workers: int, n: int, tmp: Path) -> tuple[float, float, np.ndarray]:
-    spec = spec_from_cli([], cycles="nedc", strategies="anlpso", seeds=n, name=f"bench{workers}")
+    # a config value per case (not seed replicates): every case builds its own configuration
+    spec = spec_from_cli([f"vehicle.mass_kg=1900:2100:{n}"], cycles="nedc", strategies="anlpso",
+                         name=f"bench{workers}")  # fmt: skip
     eng = LocalEngine(workers)
     try:
         res = run_sweep(spec, tmp / f"w{workers}", eng, progress=False, fresh=True)
@@ -60,8 +63,8 @@ def main() -> int:
     ratio = thrn / thr1
     per_case = e1 / args.cases
     overhead = per_case - float(sim1.mean())
-    share = overhead / run_s * 100
-    print(f"## {args.cases}-case NEDC ANLPSO sweep, local engine\n")
+    share = overhead / float(sim1.mean()) * 100  # against the run in the same conditions
+    print(f"## {args.cases}-case NEDC ANLPSO sweep (vehicle.mass_kg axis), local engine\n")
     print(f"{os.cpu_count()} cores; load average {load0:.1f} before, {load1:.1f} after (other "
           "processes share the cores: a load above the core count lowers the ratio)\n")  # fmt: skip
     print("| workers | sweep s | cases/s | start + warm-up s |\n|---|---|---|---|")
