@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import copy
 import tomllib
-from dataclasses import dataclass, field, fields
+from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from hil.can.supervision import E2EParams
 from hil.errors import HilError
@@ -47,6 +49,8 @@ class RunConfig:
     overrides: dict[str, Any] = field(default_factory=dict)
     #: E2E supervision of every receiver ([e2e]: AUTOSAR profile check and state machine)
     e2e: E2EParams = field(default_factory=E2EParams)
+    #: times the (capped) cycle is driven back to back (``cycle.repeat``: soak runs)
+    cycle_repeat: int = 1
 
     @property
     def dt_s(self) -> float:
@@ -58,8 +62,26 @@ class RunConfig:
         return build_config(apply_overrides(self.raw, overrides), self.source, merged)
 
     def cycle(self) -> Cycle:
-        """The configured cycle, capped as configured."""
-        return prepare_cycle(load_cycle(self.cycle_name), self.speed_cap_kmh, self.cap_method)
+        """The configured cycle, capped as configured, repeated ``cycle_repeat`` times."""
+        c = prepare_cycle(load_cycle(self.cycle_name), self.speed_cap_kmh, self.cap_method)
+        return repeat_cycle(c, self.cycle_repeat)
+
+
+def repeat_cycle(cycle: Cycle, times: int) -> Cycle:
+    """The cycle driven ``times`` times back to back (named ``<name>x<times>``): each copy
+    starts where the previous one ends (its first sample, at the same time, is dropped)."""
+    if times <= 1:
+        return cycle
+    t, v = cycle.time_s - cycle.time_s[0], cycle.speed_kmh
+    span = float(t[-1])
+    time_s = np.concatenate([t] + [t[1:] + i * span for i in range(1, times)])
+    speed = np.concatenate([v] + [v[1:]] * (times - 1))
+    phases = tuple(
+        (f"{name}#{i + 1}", start + i * span, end + i * span)
+        for i in range(times)
+        for name, start, end in cycle.phases
+    )
+    return Cycle(f"{cycle.name}x{times}", time_s, speed, phases)
 
 
 def prepare_cycle(cycle: Cycle, cap_kmh: float | None, method: str) -> Cycle:
@@ -85,7 +107,7 @@ def load_config(
         raise HilError(f"config file {p} not found")
     try:
         raw = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
+    except (ValueError, RecursionError) as exc:  # TOML syntax, bad UTF-8, 4301+ digits, nesting
         raise HilError(f"config file {p}: not valid TOML ({exc})") from None
     overrides = dict(overrides or {})
     return build_config(apply_overrides(raw, overrides), str(p), overrides)
@@ -98,9 +120,13 @@ def parse_override(text: str) -> tuple[str, Any]:
     key, value = text.split("=", 1)
     try:
         parsed = tomllib.loads(f"v = {value}")["v"]
-    except tomllib.TOMLDecodeError:
+    except (ValueError, RecursionError):  # not TOML (or 4301+ digits, deep nesting): a string
         parsed = value
     return key.strip(), parsed
+
+
+#: Keys a vehicle TOML may leave out (their defaults apply), but ``--set`` may still set.
+OPTIONAL_KEYS = {"cycle.repeat": 1}
 
 
 def apply_overrides(raw: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
@@ -113,7 +139,7 @@ def apply_overrides(raw: dict[str, Any], overrides: dict[str, Any]) -> dict[str,
             if not isinstance(node.get(part), dict):
                 raise HilError(f"unknown config section {dotted!r}: sections are {', '.join(out)}")
             node = node[part]
-        if parts[-1] not in node:
+        if parts[-1] not in node and dotted not in OPTIONAL_KEYS:
             raise HilError(f"unknown config key {dotted!r}: keys there are {', '.join(node)}")
         node[parts[-1]] = value
     return out
@@ -133,6 +159,8 @@ def _num(sec: dict[str, Any], section: str, key: str, lo: float | None = None,
     v = sec[key]
     if isinstance(v, bool) or not isinstance(v, int | float):
         raise HilError(f"config {section}.{key}: expected a number, got {v!r}")
+    if not -1e300 < v < 1e300:  # nan and inf pass every range check; float() of a big int fails
+        raise HilError(f"config {section}.{key}: expected a finite number, got {v!r:.40}")
     v = float(v)
     if lo is not None and (v <= lo if lo_open else v < lo):
         raise HilError(
@@ -147,6 +175,8 @@ def _build(cls, sec: dict[str, Any], section: str, ranges: dict[str, tuple]) -> 
     kwargs = {}
     for f in fields(cls):
         if f.name not in sec:
+            if f.default is MISSING and f.default_factory is MISSING:  # else a TypeError below
+                raise HilError(f"config: missing {section}.{f.name}")
             continue
         if isinstance(f.default, bool):
             if not isinstance(sec[f.name], bool):
@@ -211,9 +241,12 @@ def build_config(
         if (
             not isinstance(vals, list)
             or len(vals) < 2
-            or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in vals)
+            or not all(
+                isinstance(x, int | float) and not isinstance(x, bool) and -1e300 < x < 1e300
+                for x in vals
+            )
         ):
-            raise HilError(f"config battery.{key}: expected a list of at least 2 numbers")
+            raise HilError(f"config battery.{key}: expected a list of at least 2 finite numbers")
         tables[key] = tuple(float(x) for x in vals)
     if not (
         len(tables["soc_points"]) == len(tables["cell_ocv_v"]) == len(tables["pack_resistance_ohm"])
@@ -298,8 +331,11 @@ def build_config(
         bad = sorted(set(e2e_sec) - known) if isinstance(e2e_sec, dict) else [repr(e2e_sec)]
         raise HilError(f"config [e2e]: unknown {', '.join(bad)} (expected {', '.join(sorted(known))})")
     e2e = _build(E2EParams, e2e_sec, "e2e", {k: NONNEG for k in known})
+    repeat = cyc.get("repeat", OPTIONAL_KEYS["cycle.repeat"])
+    if isinstance(repeat, bool) or not isinstance(repeat, int) or repeat < 1:
+        raise HilError(f"config cycle.repeat: expected an integer >= 1, got {repeat!r}")
     return RunConfig(raw, source, plant, vcu, strategy, soc0, str(cyc.get("name", "nedc")),
-                     cap_v, method, dict(overrides or {}), e2e)  # fmt: skip
+                     cap_v, method, dict(overrides or {}), e2e, repeat)  # fmt: skip
 
 
 def vcu_calibration(

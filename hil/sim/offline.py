@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import math
 import operator
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, fields, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -41,12 +43,63 @@ def vcu_inputs(report: NodeReport) -> VcuInputs:
     return VcuInputs(*_read_report(report))
 
 
+#: A run given a ``trace_path`` with more steps than this streams its trace to that file
+#: instead of holding it (in memory a trace costs ~1.8 KB a step while it is built: 100k steps,
+#: 2.8 h at 0.1 s, ~180 MB).
+STREAM_STEPS = 100_000
+#: Steps per Parquet row group of a streamed trace (what is held in memory at a time).
+TRACE_CHUNK_STEPS = 10_000
+
+
 @dataclass
 class SimResult:
-    """A run's per-step trace (DataFrame, ``TRACE_COLUMNS`` plus energy terms) and summary."""
+    """A run's per-step trace (DataFrame, ``TRACE_COLUMNS`` plus energy terms) and summary.
 
-    trace: pd.DataFrame
+    A streamed run (see :func:`simulate`) has ``trace`` None and its trace in ``trace_path``."""
+
+    trace: pd.DataFrame | None
     summary: dict[str, Any]
+    trace_path: Path | None = None
+
+    def load_trace(self) -> pd.DataFrame:
+        """The trace: the one held, else read back from ``trace_path``."""
+        if self.trace is not None:
+            return self.trace
+        if self.trace_path is None:
+            raise ValueError("this result has no trace")
+        return pd.read_parquet(self.trace_path)
+
+
+class TraceWriter:
+    """A trace written to Parquet in row groups as its parts come (bounded memory on long
+    runs). The file appears at ``path`` on :meth:`close` (until then ``<path>.part``), so a run
+    that dies leaves no truncated trace under the real name."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._part_path = self.path.with_name(self.path.name + ".part")
+        self._writer: Any = None
+        self.rows = 0
+
+    def write(self, part: pd.DataFrame) -> None:
+        """Append ``part`` (consecutive steps) as one row group."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        table = pa.Table.from_pandas(part, preserve_index=False)
+        if self._writer is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._writer = pq.ParquetWriter(self._part_path, table.schema)
+        self._writer.write_table(table)
+        self.rows += len(part)
+
+    def close(self) -> Path:
+        """Finish the file and give it its name; returns the path."""
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+            self._part_path.replace(self.path)
+        return self.path
 
 
 def build_vcu(cfg: RunConfig, strategy: SplitStrategy | None = None) -> Vcu:
@@ -94,11 +147,19 @@ def simulate(
     progress: bool = False,
     on_step: Callable[[int, StepRecord, VcuOutputs], None] | None = None,
     quantize: bool = False,
+    trace_path: str | Path | None = None,
+    stream_steps: int = STREAM_STEPS,
+    chunk_steps: int = TRACE_CHUNK_STEPS,
 ) -> SimResult:
     """Run a whole cycle offline and return the trace and the summary.
 
     ``quantize`` passes the VCU's inputs and outputs through their DBC signals (scaling,
-    rounding, clamping): the run then sees exactly what a HIL run over CAN sees."""
+    rounding, clamping): the run then sees exactly what a HIL run over CAN sees.
+
+    ``trace_path``: the trace is also written there (Parquet). A run of more than
+    ``stream_steps`` steps then streams it, ``chunk_steps`` steps per row group, so memory
+    stays bounded however long the run (soak runs); its result has ``trace`` None (read it
+    with :meth:`SimResult.load_trace`) and the summary is computed part by part."""
     q = None
     if quantize:
         from hil.sim.quantize import DbcQuantizer
@@ -108,39 +169,58 @@ def simulate(
     plant = build_plant(cfg, cycle)
     vcu = build_vcu(cfg, strategy)
     state: PlantState = plant.initial_state(cfg.soc0)
+    n_steps = plant.n_steps
+    stream = trace_path is not None and n_steps > stream_steps
+    writer = TraceWriter(trace_path) if stream else None
+    totals = TraceSummary(cfg) if stream else None
+    chunk = max(1, chunk_steps) if stream else max(1, n_steps)
     records: list[StepRecord] = []
     outputs: list[VcuOutputs] = []
     compute_ns: list[int] = []
     clock = time.perf_counter_ns
     t_wall = time.perf_counter()
-    steps: Iterable[int] = range(plant.n_steps)
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=plant.n_steps, delay=1.0, unit="step", leave=False)
-    for _k in steps:
-        sensed: Sensed = plant.sense(state)
-        inp = vcu_inputs(sensed.report)
-        if q is not None:
-            inp = q.inputs(inp)
-        t0 = clock()
-        out = vcu.step(inp)
-        compute_ns.append(clock() - t0)
-        if q is not None:
-            out = q.outputs(out)
-        state, rec = plant.step(state, sensed, out)
-        records.append(rec)
-        outputs.append(out)
-        if on_step is not None:
-            on_step(_k, rec, out)
-        if bar is not None and _k % 500 == 0:
-            bar.update(500 if _k else 1)
+        bar = tqdm(total=n_steps, delay=1.0, unit="step", leave=False)
+    for first in range(0, n_steps, chunk):
+        for _k in range(first, min(n_steps, first + chunk)):
+            sensed: Sensed = plant.sense(state)
+            inp = vcu_inputs(sensed.report)
+            if q is not None:
+                inp = q.inputs(inp)
+            t0 = clock()
+            out = vcu.step(inp)
+            compute_ns.append(clock() - t0)
+            if q is not None:
+                out = q.outputs(out)
+            state, rec = plant.step(state, sensed, out)
+            records.append(rec)
+            outputs.append(out)
+            if on_step is not None:
+                on_step(_k, rec, out)
+            if bar is not None and _k % 500 == 0:
+                bar.update(500 if _k else 1)
+        if writer is not None and totals is not None:
+            part = records_to_trace(records, outputs, (c / 1000.0 for c in compute_ns))
+            writer.write(part)
+            totals.add(part)
+            records.clear()
+            outputs.clear()
+            compute_ns.clear()
     if bar is not None:
         bar.close()
     wall = time.perf_counter() - t_wall
+    if writer is not None and totals is not None:
+        path = writer.close()
+        return SimResult(None, totals.summary(cycle, vcu.strategy.name, wall), path)
     trace = records_to_trace(records, outputs, (c / 1000.0 for c in compute_ns))
     summary = summarize(trace, cfg, cycle, vcu.strategy.name, wall)
+    if trace_path is not None:
+        Path(trace_path).parent.mkdir(parents=True, exist_ok=True)
+        trace.to_parquet(trace_path, index=False)
+        return SimResult(trace, summary, Path(trace_path))
     return SimResult(trace, summary)
 
 
@@ -170,10 +250,14 @@ def _and_after(mask: np.ndarray, dt_s: float, recover_s: float) -> np.ndarray:
     return np.convolve(mask.astype(float), kernel)[: len(mask)] > 0
 
 
+def _saturated(trace: pd.DataFrame) -> np.ndarray:
+    """Steps where the driver is at full pedal or full brake."""
+    return (trace["accel_pedal"].to_numpy() >= 0.999) | (trace["brake_cmd"].to_numpy() >= 0.999)
+
+
 def torque_limited(trace: pd.DataFrame, dt_s: float, recover_s: float = 3.0) -> np.ndarray:
     """Steps where the driver saturates (full pedal or brake) or recovers from it."""
-    sat = (trace["accel_pedal"].to_numpy() >= 0.999) | (trace["brake_cmd"].to_numpy() >= 0.999)
-    return _and_after(sat, dt_s, recover_s)
+    return _and_after(_saturated(trace), dt_s, recover_s)
 
 
 def speed_limited(trace: pd.DataFrame, cfg: RunConfig, behind_kmh: float = 0.1) -> np.ndarray:
@@ -187,13 +271,95 @@ def speed_limited(trace: pd.DataFrame, cfg: RunConfig, behind_kmh: float = 0.1) 
     return behind & (desired * rpm_per_kmh >= env.taper_from_rpm)
 
 
-def count_switches(trace: pd.DataFrame) -> int:
-    """Number of changes between single-motor and dual-motor drive over the driving steps."""
+def _dual_drive(trace: pd.DataFrame) -> np.ndarray:
+    """Over the driving steps: True where both motors drive."""
     drive = trace["mode"].to_numpy() == int(Mode.ELECTRIC)
     t1 = trace["em1_torque_nm"].to_numpy()[drive]
     t2 = trace["em2_torque_nm"].to_numpy()[drive]
-    dual = (t1 > 1e-9) & (t2 > 1e-9)
-    return int(np.count_nonzero(np.diff(dual.astype(np.int8))))
+    return (t1 > 1e-9) & (t2 > 1e-9)
+
+
+def count_switches(trace: pd.DataFrame) -> int:
+    """Number of changes between single-motor and dual-motor drive over the driving steps."""
+    return int(np.count_nonzero(np.diff(_dual_drive(trace).astype(np.int8))))
+
+
+class _Carried:
+    """``_and_after`` over a mask that comes in consecutive parts: the last ``recover_s`` of
+    the previous part are carried into the next, so the parts give the whole mask's result."""
+
+    def __init__(self, dt_s: float, recover_s: float) -> None:
+        self.width = int(round(recover_s / dt_s))
+        self.dt_s, self.recover_s = dt_s, recover_s
+        self.tail = np.zeros(0, dtype=bool)
+
+    def __call__(self, mask: np.ndarray) -> np.ndarray:
+        joined = np.concatenate([self.tail, mask])
+        self.tail = joined[len(joined) - self.width :] if self.width else joined[:0]
+        return _and_after(joined, self.dt_s, self.recover_s)[len(joined) - len(mask) :]
+
+
+class TraceSummary:
+    """:func:`summarize` over a trace that comes in consecutive parts (a streamed run): energy
+    sums, error extremes and sums, limited-step counts (their recovery windows carried across
+    parts) and switch counts; the VCU compute times are kept (8 bytes a step) for the exact
+    median and p99. Same numbers as :func:`summarize` on the whole trace, up to the order of
+    the float sums."""
+
+    def __init__(self, cfg: RunConfig) -> None:
+        self.cfg = cfg
+        self.steps = 0
+        self.energy_kwh: dict[str, float] = {}
+        self.err_max_kmh = 0.0
+        self.err_sq_sum = 0.0
+        self.free_max_kmh = -math.inf  # |error| outside the limited steps
+        self.torque_limited_steps = 0
+        self.speed_limited_steps = 0
+        self.switches = 0
+        self.distance_m = 0.0
+        self.soc_end = math.nan
+        self._lim = _Carried(cfg.dt_s, 3.0)
+        self._fast_after = _Carried(cfg.dt_s, 3.0)
+        self._last_dual: np.ndarray = np.zeros(0, dtype=bool)
+        self._compute_us: list[np.ndarray] = []
+
+    def add(self, part: pd.DataFrame) -> None:
+        """Fold in the next steps of the trace."""
+        if not len(part):
+            return
+        for k, v in energy_terms_kwh(part, self.cfg.dt_s).items():
+            self.energy_kwh[k] = self.energy_kwh.get(k, 0.0) + v
+        err = part["speed_kmh"].to_numpy() - part["speed_desired_kmh"].to_numpy()
+        lim = self._lim(_saturated(part))
+        fast = speed_limited(part, self.cfg)
+        free = err[~(lim | self._fast_after(fast))]
+        self.err_max_kmh = max(self.err_max_kmh, float(np.max(np.abs(err))))
+        self.err_sq_sum += float(np.sum(err**2))
+        if len(free):
+            self.free_max_kmh = max(self.free_max_kmh, float(np.max(np.abs(free))))
+        self.torque_limited_steps += int(lim.sum())
+        self.speed_limited_steps += int(fast.sum())
+        dual = np.concatenate([self._last_dual, _dual_drive(part)])
+        self.switches += int(np.count_nonzero(np.diff(dual.astype(np.int8))))
+        self._last_dual = dual[-1:]
+        self._compute_us.append(part["vcu_compute_us"].to_numpy(dtype=float, copy=True))
+        self.distance_m = float(part["distance_m"].iloc[-1])
+        self.soc_end = float(part["soc"].iloc[-1])
+        self.steps += len(part)
+
+    def summary(self, cycle: Cycle, strategy: str, wall_s: float) -> dict[str, Any]:
+        """The summary of every step folded in (the keys of :func:`summarize`)."""
+        if not self.steps:
+            raise ValueError("no step was folded in")
+        free_max = self.free_max_kmh if self.free_max_kmh > -math.inf else self.err_max_kmh
+        comp = np.concatenate(self._compute_us)
+        return _summary_dict(
+            self.cfg, cycle, strategy, wall_s, self.energy_kwh, self.distance_m, self.steps,
+            err_max=self.err_max_kmh, err_rms=math.sqrt(self.err_sq_sum / self.steps),
+            free_max=free_max, torque_limited_steps=self.torque_limited_steps,
+            speed_limited_steps=self.speed_limited_steps, switches=self.switches,
+            soc_end=self.soc_end, comp=comp,
+        )  # fmt: skip
 
 
 def summarize(
@@ -202,12 +368,28 @@ def summarize(
     """The run summary of DESIGN.md 'Results' (saving vs single is added by the caller)."""
     dt = cfg.dt_s
     e = energy_terms_kwh(trace, dt)
-    dist_km = float(trace["distance_m"].iloc[-1]) / 1000.0
     err = trace["speed_kmh"].to_numpy() - trace["speed_desired_kmh"].to_numpy()
     lim = torque_limited(trace, dt)
     fast = speed_limited(trace, cfg)
     limited = lim | _and_after(fast, dt, 3.0)
     free = err[~limited] if (~limited).any() else err
+    return _summary_dict(
+        cfg, cycle, strategy, wall_s, e, float(trace["distance_m"].iloc[-1]), len(trace),
+        err_max=float(np.max(np.abs(err))), err_rms=float(np.sqrt(np.mean(err**2))),
+        free_max=float(np.max(np.abs(free))), torque_limited_steps=int(lim.sum()),
+        speed_limited_steps=int(fast.sum()), switches=count_switches(trace),
+        soc_end=float(trace["soc"].iloc[-1]), comp=trace["vcu_compute_us"].to_numpy(),
+    )  # fmt: skip
+
+
+def _summary_dict(cfg: RunConfig, cycle: Cycle, strategy: str, wall_s: float,
+                  e: dict[str, float], distance_m: float, steps: int, *, err_max: float,
+                  err_rms: float, free_max: float, torque_limited_steps: int,
+                  speed_limited_steps: int, switches: int, soc_end: float,
+                  comp: np.ndarray) -> dict[str, Any]:  # fmt: skip
+    """The summary from a trace's reduced figures (one place for its keys and formulas)."""
+    dt = cfg.dt_s
+    dist_km = distance_m / 1000.0
     sinks = (
         e["motor_loss"]
         + e["drivetrain_loss"]
@@ -216,8 +398,7 @@ def summarize(
         + e["battery_joule"]
         + e["kinetic"]
     )
-    comp = trace["vcu_compute_us"].to_numpy()
-    sim_s = len(trace) * dt
+    sim_s = steps * dt
     return {
         "cycle": cycle.name,
         "strategy": strategy if cfg.plant.powertrain == "dual" else "single",
@@ -238,13 +419,13 @@ def summarize(
         if e["battery"]
         else 0.0,
         "soc_start": float(cfg.soc0),
-        "soc_end": float(trace["soc"].iloc[-1]),
-        "tracking_error_max_kmh": float(np.max(np.abs(err))),
-        "tracking_error_rms_kmh": float(np.sqrt(np.mean(err**2))),
-        "tracking_error_max_unlimited_kmh": float(np.max(np.abs(free))),
-        "torque_limited_s": float(lim.sum() * dt),
-        "speed_limited_s": float(fast.sum() * dt),
-        "single_dual_switches": count_switches(trace),
+        "soc_end": soc_end,
+        "tracking_error_max_kmh": err_max,
+        "tracking_error_rms_kmh": err_rms,
+        "tracking_error_max_unlimited_kmh": free_max,
+        "torque_limited_s": float(torque_limited_steps * dt),
+        "speed_limited_s": float(speed_limited_steps * dt),
+        "single_dual_switches": switches,
         "vcu_compute_median_us": float(np.nanmedian(comp) if np.isfinite(comp).any() else np.nan),
         "vcu_compute_p99_us": float(
             np.nanpercentile(comp, 99) if np.isfinite(comp).any() else np.nan
