@@ -15,6 +15,7 @@ import pandas as pd
 import pytest
 
 from hil.can.bus import open_bus
+from hil.can.supervision import E2EState
 from hil.cli import build_parser
 from hil.logs.decode import decode_log
 from hil.rerun import live as rh
@@ -241,3 +242,56 @@ def test_hil_replay_logs_the_played_log(hil_run, tmp_path: Path):
     want = decoded.tables["VCU_Status"]["alpha"]
     assert len(back) == len(want) >= STEPS
     np.testing.assert_allclose(back.to_numpy(), want.to_numpy(np.float64), rtol=1e-12)
+
+
+def read_states(path: Path | list[Path], entity: str) -> pd.Series:
+    """The ``StateChange`` names of one entity (index: sim_time seconds), as logged."""
+    import rerun as rr
+
+    files = [path] if isinstance(path, Path) else path
+    with rr.server.Server(host="127.0.0.1", datasets={"d": [str(files[0].resolve())]}) as srv:
+        dataset = srv.client().get_dataset("d")
+        raw = dataset.filter_contents([f"/{entity}"]).reader(index=rh.TIMELINE).to_pandas()
+    col = next(c for c in raw.columns if str(c).endswith("StateChange:state"))
+    rows = [(t, v) for t, v in zip(raw[rh.TIMELINE].dt.total_seconds(), raw[col], strict=True)
+            if v is not None]  # fmt: skip
+    return pd.Series([str(v[0]) for _, v in rows], index=[t for t, _ in rows])
+
+
+def test_hil_run_logs_the_fault_reaction_live(tmp_path: Path):
+    """A dropped VCU_TorqueCmd: the plant logs, step by step, its fallback, the E2E state of
+    each VCU message (numbers and named lanes) and the active fault (a text lane)."""
+    cycle = write_cycle(tmp_path / "c60.csv")
+    out = tmp_path / "run"
+    p = hil("run", "--threads", "--bus", f"virtual:fr{time.monotonic_ns()}", "--cycle", str(cycle),
+            "--strategy", "table", "--out", str(out), "--record", "none",
+            "--fault", "drop:VCU_TorqueCmd@10+1", "--rerun", "save")  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    trace = pd.read_parquet(out / "trace.parquet")
+    assert trace["fallback"].any() and (trace["fault"] != "").any()  # the fault took effect
+    columns = {"fallback": "faults/fallback"}
+    for c in trace.columns:
+        if c.startswith("e2e_status_"):
+            columns[c] = "faults/e2e_status/" + c.removeprefix("e2e_status_")
+        elif c.startswith("e2e_"):
+            columns[c] = "faults/e2e/" + c.removeprefix("e2e_")
+    # fallback, the E2E state and (when the node keeps it) the frame check of 4 VCU messages
+    assert len(columns) in (1 + 4, 1 + 2 * 4)
+    back = read_rrd(out / "plant.rrd", list(columns.values()))
+    assert len(back) == STEPS
+    np.testing.assert_allclose(back["time_s"], trace["time_s"], atol=1e-9)
+    for column, entity in columns.items():  # the numbers, step by step, as the trace has them
+        np.testing.assert_array_equal(back[entity], trace[column].astype(float), err_msg=entity)
+    # the lanes: the names where they change
+    on = trace["fault"] != ""
+    t_on, t_off = trace["time_s"][on].iloc[0], trace["time_s"][~on & (trace.index > on.idxmax())]
+    active = read_states(out / "plant.rrd", "faults/active")
+    assert list(active) == [trace["fault"][on].iloc[0], ""]
+    np.testing.assert_allclose(active.index, [t_on, t_off.iloc[0]], atol=0.1 + 1e-9)  # a step
+    fallback = read_states(out / "plant.rrd", "faults/fallback")
+    assert list(fallback)[:2] == ["", "FALLBACK"] and fallback.index[1] >= t_on - 1e-9
+    e2e = read_states(out / "plant.rrd", "faults/e2e/VCU_TorqueCmd")
+    names = [str(s.name) for s in E2EState]
+    want = [names[int(v)] for v in trace["e2e_VCU_TorqueCmd"]]
+    changes = [w for i, w in enumerate(want) if i == 0 or w != want[i - 1]]
+    assert list(e2e) == changes and "INVALID" in changes

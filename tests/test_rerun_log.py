@@ -76,8 +76,8 @@ def test_blueprint_views_show_the_brief_entities():
     shown: set[str] = set()
     for view in rl.BLUEPRINT_VIEWS:
         for e in view.entities:
-            if e == f"{rl.E2E_ENTITY_PREFIX}**" or e == rl.FAULT_ENTITY:
-                continue
+            if e in (f"{rl.E2E_ENTITY_PREFIX}**", f"{rl.STATUS_ENTITY_PREFIX}**", rl.FAULT_ENTITY):
+                continue  # one lane per VCU message, from HIL traces
             if e.endswith("/**"):
                 shown |= {x for x in rl.TRACE_ENTITIES.values() if x.startswith(e[:-2])}
             else:
@@ -443,3 +443,20 @@ def test_finished_recordings_show_the_whole_run_live_ones_follow():
     ranges = {v.entities[0]: v.y_range for v in rl.BLUEPRINT_VIEWS}
     assert ranges["vcu/alpha"] == ranges["driver/accel_pedal"] == (0.0, 1.0)
     assert ranges["vcu/compute_us"] == (0.0, 100.0)
+
+
+def test_lane_names_are_the_supervisions_and_the_vcus():
+    from hil.can.supervision import E2EState, FrameStatus
+    from vcu_sim.interface import Mode
+
+    assert [(v, n) for v, n, _ in rl.E2E_STATES] == [(int(s), s.name) for s in E2EState]
+    assert [(v, n) for v, n, _ in rl.FRAME_STATUSES] == [(int(s), s.name) for s in FrameStatus]
+    mode = rl.state_lane("vcu/mode")
+    assert mode is not None and [(v, n) for v, n, _ in mode.states] == [
+        (int(m), m.name) for m in Mode
+    ]
+    status = rl.state_lane("faults/e2e_status/VCU_Status")
+    assert status is not None and status.name(4) == "CRC_ERROR"
+    t, s = rl.trace_series(pd.DataFrame({"time_s": [0.1], "e2e_status_VCU_Status": [8],
+                                         "e2e_VCU_Status": [3]}))  # fmt: skip
+    assert set(s) == {"faults/e2e_status/VCU_Status", "faults/e2e/VCU_Status"}

@@ -119,7 +119,8 @@ def test_the_screenshot_is_not_blank(screenshot):
     assert pixels.shape == (SIZE_PX[1], SIZE_PX[0], 3)
     grey = pixels.mean(axis=2)
     assert grey.std() > 10  # black (no Composite) or one colour would be ~0
-    assert len(np.unique(pixels.reshape(-1, 3), axis=0)) > 500
+    packed = (pixels[..., 0].astype(np.int32) << 16) | (pixels[..., 1] << 8) | pixels[..., 2]
+    assert len(np.unique(packed)) > 500  # distinct colours: plotted data, text, antialiasing
     assert render_s < VIEWER_TIMEOUT_S and record_s < 120
 
 

@@ -450,9 +450,10 @@ class Node(Protocol):
     its side, its clock and its per-step hook. rerun sits below the rig, so it names no class.
 
     A plant node may also have the fault reaction of the step that ``on_step`` reports:
-    ``fallback`` (a list of bools, one per step), ``e2e_states`` (message -> list of E2E states)
-    and ``faults`` (with ``active_column(times_s)``: the active fault names); they are logged as
-    ``faults/fallback``, ``faults/e2e/<Message>`` and ``faults/active`` when present."""
+    ``fallback`` (a list of bools, one per step), ``e2e_states`` and ``e2e_status`` (message ->
+    list of E2E states, of frame check outcomes) and ``faults`` (with ``active_column(times_s)``:
+    the active fault names); they are logged as ``faults/fallback``, ``faults/e2e/<Message>``,
+    ``faults/e2e_status/<Message>`` and ``faults/active`` when present."""
 
     side: str  # "plant" | "vcu"
     clock_mode: str
@@ -463,28 +464,36 @@ class _FaultReaction:
     """The plant's fault reaction of the latest step, read from the node (when it has it)."""
 
     def __init__(self, node: Any) -> None:
-        fallback, e2e = getattr(node, "fallback", None), getattr(node, "e2e_states", None)
+        fallback = getattr(node, "fallback", None)
         self.fallback = fallback if isinstance(fallback, list) else None
-        self.e2e = dict(e2e) if isinstance(e2e, dict) else {}
+        self.per_message: list[tuple[str, list[int]]] = []  # (entity, the node's list)
+        for attr, prefix in (("e2e_states", rl.E2E_ENTITY_PREFIX),
+                             ("e2e_status", rl.STATUS_ENTITY_PREFIX)):  # fmt: skip
+            lists = getattr(node, attr, None)
+            if isinstance(lists, dict):
+                self.per_message += [(prefix + str(m), v) for m, v in lists.items()]
         faults = getattr(node, "faults", None)
         self.active = getattr(faults, "active_column", None)
+        self.dt = float(getattr(node, "dt", 0.0) or 0.0)
         self.entities = ["faults/fallback"] * (self.fallback is not None)
-        self.entities += [rl.E2E_ENTITY_PREFIX + str(m) for m in self.e2e]
+        self.entities += [e for e, _ in self.per_message]
         self._last = ""
 
     def values(self) -> list[float]:
-        """fallback (0/1) and the E2E state of each message, NaN before the first step."""
+        """fallback (0/1), the E2E state and frame check of each message; NaN before any."""
         out = []
         if self.fallback is not None:
             out.append(float(self.fallback[-1]) if self.fallback else math.nan)
-        out += [float(s[-1]) if s else math.nan for s in self.e2e.values()]
+        out += [float(v[-1]) if v else math.nan for _, v in self.per_message]
         return out
 
-    def log_active(self, rec: rr.RecordingStream, time_s: float) -> None:
-        """``faults/active`` at ``time_s`` when the active fault names changed."""
+    def log_active(self, rec: rr.RecordingStream, k: int, time_s: float) -> None:
+        """``faults/active`` of step ``k`` at ``time_s`` (its end, the trace row's time) when the
+        active fault names changed; the faults' clock is the step's start, k x dt, as in the
+        trace's ``fault`` column."""
         if self.active is None:
             return
-        names = str(self.active([time_s])[0] or "")
+        names = str(self.active([k * self.dt if self.dt else time_s])[0] or "")
         if names != self._last:
             import rerun as rr
 
@@ -519,7 +528,7 @@ def attach(node: Node, rerun: HilRerun | None) -> LiveLog | None:
             values = [v * s for v, s in zip(get(rec), scales, strict=True)]
             if with_reaction:
                 values += reaction.values()
-                reaction.log_active(rr_rec, rec.time_s)
+                reaction.log_active(rr_rec, k, rec.time_s)
             add(rec.time_s, values)
             costs.append(clock() - t0)
             if previous is not None:

@@ -120,9 +120,11 @@ TRACE_ENTITIES: dict[str, str] = {c.column: c.entity for c in CHANNELS}
 CHANNEL_OF: dict[str, Channel] = {c.entity: c for c in CHANNELS}
 
 #: Trace columns ``e2e_<Message>`` (the E2E state of a VCU message at the plant, int) are logged
-#: as ``faults/e2e/<Message>``; the column ``fault`` (active fault names, ``;``-joined, ``''``
-#: when none) as the text lane ``faults/active``. Both exist in HIL traces only.
+#: as ``faults/e2e/<Message>``, ``e2e_status_<Message>`` (the outcome of that period's frame
+#: check) as ``faults/e2e_status/<Message>``; the column ``fault`` (active fault names,
+#: ``;``-joined, ``''`` when none) as the text lane ``faults/active``. HIL traces only.
 E2E_COLUMN_PREFIX, E2E_ENTITY_PREFIX = "e2e_", "faults/e2e/"
+STATUS_COLUMN_PREFIX, STATUS_ENTITY_PREFIX = "e2e_status_", "faults/e2e_status/"
 FAULT_COLUMN, FAULT_ENTITY = "fault", "faults/active"
 
 
@@ -169,6 +171,20 @@ E2E_STATES: tuple[tuple[int, str, tuple[int, int, int]], ...] = (
     (0, "NODATA", (120, 120, 120)), (1, "INIT", (60, 120, 220)),
     (2, "VALID", (40, 120, 70)), (3, "INVALID", (230, 50, 50)),
 )  # fmt: skip
+#: Outcome of one period's frame check (hil.can.supervision.FrameStatus): 0..8.
+FRAME_STATUSES: tuple[tuple[int, str, tuple[int, int, int]], ...] = (
+    (0, "OK", (40, 120, 70)), (1, "OK_SOME_LOST", (150, 170, 60)),
+    (2, "REPEATED", (215, 170, 40)), (3, "WRONG_SEQUENCE", (230, 120, 40)),
+    (4, "CRC_ERROR", (230, 50, 50)), (5, "WRONG_LENGTH", (200, 60, 200)),
+    (6, "OUT_OF_RANGE", (255, 105, 180)), (7, "NO_NEW_DATA", (120, 120, 120)),
+    (8, "TIMEOUT", (160, 30, 30)),
+)  # fmt: skip
+#: Lane families with one entity per message: (column prefix, entity prefix, states); the
+#: longer column prefix first (``e2e_status_X`` is not ``e2e_`` of a message ``status_X``).
+MESSAGE_LANES: tuple[tuple[str, str, tuple[tuple[int, str, tuple[int, int, int]], ...]], ...] = (
+    (STATUS_COLUMN_PREFIX, STATUS_ENTITY_PREFIX, FRAME_STATUSES),
+    (E2E_COLUMN_PREFIX, E2E_ENTITY_PREFIX, E2E_STATES),
+)
 #: Lanes with fixed entities (the E2E lanes are one per message, ``faults/e2e/<Message>``).
 STATE_LANES: tuple[StateLane, ...] = (
     StateLane("vcu/mode", _mode_states()),
@@ -179,8 +195,9 @@ _LANE_OF = {lane.entity: lane for lane in STATE_LANES}
 
 def state_lane(entity: str) -> StateLane | None:
     """The lane ``entity`` is shown in (its states), None for a plain series."""
-    if entity.startswith(E2E_ENTITY_PREFIX):
-        return StateLane(entity, E2E_STATES)
+    for _, prefix, states in MESSAGE_LANES:
+        if entity.startswith(prefix):
+            return StateLane(entity, states)
     return _LANE_OF.get(entity)
 
 
@@ -224,7 +241,7 @@ def trace_series(
 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """What a recording holds for ``trace``: the times (s) and, per entity, the values in the
     logged unit (:attr:`Channel.scale`) with gaps (NaN) where they have no meaning
-    (:data:`GAPS`); the ``e2e_<Message>`` columns as ``faults/e2e/<Message>``."""
+    (:data:`GAPS`); the per-message columns as :data:`MESSAGE_LANES` names them."""
     if time_column not in trace.columns:
         raise HilError(
             f"rerun trace: no {time_column!r} column; found {', '.join(map(str, trace.columns))}"
@@ -237,9 +254,11 @@ def trace_series(
             series[ch.entity] = v * ch.scale if ch.scale != 1.0 else v
     for column in trace.columns:
         name = str(column)
-        if name.startswith(E2E_COLUMN_PREFIX) and len(name) > len(E2E_COLUMN_PREFIX):
-            e2e = np.asarray(trace[column], dtype=np.float64)
-            series[E2E_ENTITY_PREFIX + name[len(E2E_COLUMN_PREFIX) :]] = e2e
+        for column_prefix, entity_prefix, _ in MESSAGE_LANES:
+            if name.startswith(column_prefix) and len(name) > len(column_prefix):
+                values = np.asarray(trace[column], dtype=np.float64)
+                series[entity_prefix + name[len(column_prefix) :]] = values
+                break
     return t, blank_meaningless(series)
 
 
@@ -565,8 +584,11 @@ BLUEPRINT_VIEWS: tuple[View, ...] = (
     View(_MORE, "Brakes", ("vcu/brake_torque_demand", "brakes/hyd_front", "brakes/hyd_rear")),
     View(_MORE, "VCU compute time (spikes above 100 us run off the top)", ("vcu/compute_us",),
          y_range=(0.0, 100.0)),
-    View(_MORE, "Faults, fallback, E2E state (HIL runs)",
-         (FAULT_ENTITY, "faults/fallback", f"{E2E_ENTITY_PREFIX}**"), kind="states"),
+    View(_MORE, "Faults, fallback, E2E state at the plant (HIL runs)",
+         (FAULT_ENTITY, "faults/fallback", f"{E2E_ENTITY_PREFIX}**"), kind="states",
+         height=1.3),
+    View(_MORE, "Frame check per period at the plant (HIL runs)",
+         (f"{STATUS_ENTITY_PREFIX}**",), kind="states", height=1.3),
 )
 # fmt: on
 
@@ -574,7 +596,14 @@ BLUEPRINT_VIEWS: tuple[View, ...] = (
 FOLLOW_WINDOW_S, FOLLOW_AHEAD_S = 60.0, 2.0
 
 #: What the default blueprint and the series styles are made of: the native path's cache key.
-BLUEPRINT_DEFINITION = (TIMELINE, BLUEPRINT_VIEWS, CHANNELS, STATE_LANES, E2E_STATES, "whole-run")
+BLUEPRINT_DEFINITION = (
+    TIMELINE,
+    BLUEPRINT_VIEWS,
+    CHANNELS,
+    STATE_LANES,
+    MESSAGE_LANES,
+    "whole-run",
+)
 
 
 def follows(options: RerunOptions, *, batch: bool = False) -> bool:
@@ -601,22 +630,31 @@ def _contents(entities: Iterable[str]) -> list[str]:
     return [e if e.startswith("/") else f"/{e}" for e in entities]
 
 
+def _state_configuration(
+    states: Sequence[tuple[int, str, tuple[int, int, int]]],
+) -> rr.StateConfiguration:
+    import rerun as rr
+
+    return rr.StateConfiguration(values=[n for _, n, _ in states], labels=[n for _, n, _ in states],
+                                 colors=[c for _, _, c in states])  # fmt: skip
+
+
 def build_view(view: View, *, follow: bool) -> rrb.View:
     """The rerun view of ``view``: a time series or a state timeline on the whole run (or the
     following window)."""
-    import rerun as rr
     import rerun.blueprint as rrb
 
     if view.kind == "states":
-        e2e = rr.StateConfiguration(values=[n for _, n, _ in E2E_STATES],
-                                    labels=[n for _, n, _ in E2E_STATES],
-                                    colors=[c for _, _, c in E2E_STATES])  # fmt: skip
+        # the names and colours of a per-message lane family: a view default (the entities
+        # are only known from the data); fixed lanes have their own (log_series_styles)
+        defaults = None
+        for _, prefix, states in MESSAGE_LANES:
+            if any(e.startswith(prefix) for e in view.entities):
+                defaults = [_state_configuration(states)]
+                break
         return rrb.StateTimelineView(name=view.title, origin="/",
                                      contents=_contents(view.entities),
-                                     time_view=_time_axis(follow),
-                                     defaults=[e2e] if any(
-                                         e.startswith(E2E_ENTITY_PREFIX) for e in view.entities
-                                     ) else None)  # fmt: skip
+                                     time_view=_time_axis(follow), defaults=defaults)  # fmt: skip
     axis_y = None if view.y_range is None else rrb.ScalarAxis(range=view.y_range)
     return rrb.TimeSeriesView(name=view.title, origin="/", contents=_contents(view.entities),
                               axis_x=_time_axis(follow), axis_y=axis_y,
@@ -665,10 +703,7 @@ def log_series_styles(rec: rr.RecordingStream) -> None:
         rec.log(ch.entity, rr.SeriesLines(names=[ch.label], colors=[ch.color],
                                           widths=[ch.width_px]), static=True)  # fmt: skip
     for lane in STATE_LANES:
-        rec.log(lane.entity, rr.StateConfiguration(values=[n for _, n, _ in lane.states],
-                                                   labels=[n for _, n, _ in lane.states],
-                                                   colors=[c for _, _, c in lane.states]),
-                static=True)  # fmt: skip
+        rec.log(lane.entity, _state_configuration(lane.states), static=True)
 
 
 # ---------------------------------------------------------------------------------------------
