@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +26,7 @@ log = logging.getLogger(__name__)
 __all__ = ["parse_candump", "read_frames"]
 
 _CAN_ERR_FLAG = 0x20000000
+_MAX_ID = 0x1FFFFFFF  # 29-bit extended id
 _SENTINEL = np.iinfo(np.int64).max // 4
 
 
@@ -500,9 +502,16 @@ def _read_with_python_can(p: Path) -> Frames:
             if msg.is_fd:
                 problems.fd_frames += 1
                 continue
+            t = float(msg.timestamp)
+            fid = msg.arbitration_id
+            if not (math.isfinite(t) and 0 <= fid <= _MAX_ID):  # a corrupt record, not a frame
+                problems.garbage_lines += 1
+                if problems.first_garbage_line is None:
+                    problems.first_garbage_line = record
+                continue
             raw = bytes(msg.data)[:8]
-            t_s.append(float(msg.timestamp))
-            ids.append(msg.arbitration_id)
+            t_s.append(t)
+            ids.append(fid)
             ext.append(bool(msg.is_extended_id))
             dlcs.append(len(raw))
             payload += raw.ljust(8, b"\0")

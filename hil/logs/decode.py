@@ -26,11 +26,15 @@ from hil.logs.frames import Frames, Problems
 __all__ = [
     "DecodedLog",
     "Frames",
+    "MAX_RESAMPLE_ROWS",
     "Problems",
     "decode_frames",
     "decode_log",
     "read_frames",
 ]
+
+#: Rows ``DecodedLog.to_wide`` builds at most (10 M: a day at 10 ms; about 80 MB per column).
+MAX_RESAMPLE_ROWS = 10_000_000
 
 
 @dataclasses.dataclass
@@ -87,7 +91,13 @@ class DecodedLog:
             raise HilError(f"resample interval must be > 0 s, got {resample_s}")
         t0 = min(float(p.index.min()) for p in parts)
         t1 = max(float(p.index.max()) for p in parts)
-        n = int(np.floor((t1 - t0) / resample_s + 1e-9)) + 1
+        rows = (t1 - t0) / resample_s
+        if not rows < MAX_RESAMPLE_ROWS:  # a corrupt time stamp must not allocate terabytes
+            raise HilError(
+                f"resampling {t0:.6g} s .. {t1:.6g} s at {resample_s:g} s would give {rows:.3g} "
+                f"rows (at most {MAX_RESAMPLE_ROWS:.0e}): a time stamp far off, or a coarser step"
+            )
+        n = int(np.floor(rows + 1e-9)) + 1
         grid = pd.DataFrame({"t_s": t0 + np.arange(n, dtype=np.float64) * resample_s})
         out = grid
         for part in parts:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Iterable
 from importlib.resources import files
 from pathlib import Path
 
@@ -45,6 +46,14 @@ CYCLE_ALIASES = {
 }
 
 
+_LINE_BREAKS = str.maketrans({c: repr(c)[1:-1] for c in "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"})
+
+
+def _names(items: Iterable[object]) -> str:
+    """Column names (or any texts) for a one-line message: comma-joined, line breaks escaped."""
+    return ",".join(str(c).translate(_LINE_BREAKS) for c in items)
+
+
 def sha256_of(path: Path) -> str:
     """Hex SHA-256 of a file."""
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
@@ -56,7 +65,8 @@ def _read_csv(path: Path, what: str) -> pd.DataFrame:
     try:
         return pd.read_csv(path, comment="#")
     except Exception as exc:  # pandas raises many types for bad files
-        raise HilError(f"{what} file {path} is not a readable CSV: {exc}") from None
+        first = str(exc).strip().splitlines()[:1] or [type(exc).__name__]
+        raise HilError(f"{what} file {path} is not a readable CSV: {_names(first)}") from None
 
 
 def load_cycle(name_or_path: str) -> Cycle:
@@ -80,7 +90,7 @@ def load_cycle(name_or_path: str) -> Cycle:
     if missing:
         raise HilError(
             f"cycle file {path}: missing column(s) {', '.join(sorted(missing))}; "
-            f"expected time_s,speed_kmh, found {','.join(map(str, df.columns))}"
+            f"expected time_s,speed_kmh, found {_names(df.columns)}"
         )
     t = pd.to_numeric(df["time_s"], errors="coerce").to_numpy(float)
     v = pd.to_numeric(df["speed_kmh"], errors="coerce").to_numpy(float)
@@ -109,7 +119,7 @@ def load_efficiency_map(name_or_path: str) -> EfficiencyMap:
     if df.columns[0] != "speed_rpm" or df.shape[1] < 3:
         raise HilError(
             f"motor map {path}: expected a first column 'speed_rpm' and at least two torque "
-            f"columns, found {','.join(map(str, df.columns[:4]))}"
+            f"columns, found {_names(df.columns[:4])}"
         )
     try:
         torque = np.array([float(c) for c in df.columns[1:]])
@@ -136,7 +146,7 @@ def load_torque_limits(name_or_path: str) -> tuple[np.ndarray, np.ndarray, np.nd
     need = ["speed_rpm", "max_drive_torque_nm", "max_regen_torque_nm"]
     if list(df.columns[:3]) != need:
         raise HilError(
-            f"motor limits {path}: expected columns {','.join(need)}, found {','.join(map(str, df.columns))}"
+            f"motor limits {path}: expected columns {','.join(need)}, found {_names(df.columns)}"
         )
     arr = df[need].apply(pd.to_numeric, errors="coerce").to_numpy(float)
     if not np.all(np.isfinite(arr)):

@@ -18,7 +18,7 @@ import logging
 import re
 import tomllib
 import warnings
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -116,6 +116,14 @@ class DynoData:
         return df
 
 
+_LINE_BREAKS = str.maketrans({c: repr(c)[1:-1] for c in "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"})
+
+
+def _names(items: Iterable[object]) -> str:
+    """Names from a file (columns, tables) for a one-line message: line breaks escaped."""
+    return ", ".join(str(c).translate(_LINE_BREAKS) for c in items)
+
+
 # ---------------------------------------------------------------------------------------------
 # column maps and units (the command's --map, --units, --map-file)
 
@@ -145,12 +153,12 @@ def load_map_file(path: str | Path) -> tuple[dict[str, str], dict[str, str]]:
         raw = tomllib.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise HilError(f"--map-file: {p} does not exist") from None
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+    except (OSError, ValueError, RecursionError) as exc:  # ValueError: TOML, UTF-8, 4301+ digits
         raise HilError(f"--map-file: {p} is not valid TOML ({exc})") from None
     unknown = set(raw) - {"columns", "units"}
     if unknown:
         raise HilError(
-            f"--map-file: {p} has unknown table(s) {', '.join(sorted(unknown))}; "
+            f"--map-file: {p} has unknown table(s) {_names(sorted(unknown))}; "
             "expected [columns] and [units]"
         )
     result = []
@@ -161,7 +169,7 @@ def load_map_file(path: str | Path) -> tuple[dict[str, str], dict[str, str]]:
         bad = set(sec) - set(FIELDS)
         if bad:
             raise HilError(
-                f"--map-file: {p} [{table}] has unknown field(s) {', '.join(sorted(bad))}; "
+                f"--map-file: {p} [{table}] has unknown field(s) {_names(sorted(bad))}; "
                 f"expected {', '.join(FIELDS)}"
             )
         result.append({k.lower(): v for k, v in sec.items()})
@@ -246,7 +254,8 @@ def _read_xlsx(p: Path) -> tuple[pd.DataFrame, list[str]]:
     try:
         raw = pd.read_excel(p, header=None, engine="openpyxl")
     except Exception as exc:  # openpyxl raises many kinds for a broken workbook
-        raise HilError(f"dyno file {p}: not a readable workbook ({exc})") from None
+        first = str(exc).strip().splitlines()[:1] or [type(exc).__name__]
+        raise HilError(f"dyno file {p}: not a readable workbook ({_names(first)})") from None
     comments: list[str] = []
     start = 0
     for start in range(len(raw) + 1):
@@ -274,7 +283,10 @@ def _read_can_log(p: Path, resample_s: float) -> tuple[pd.DataFrame, list[str]]:
         raise HilError(f"dyno file {p}: CAN logs need hil.logs.decode ({exc})") from None
     frames = logdecode.read_frames(p)
     decoded = logdecode.decode_frames(frames, load_dbc())
-    wide = decoded.to_wide(resample_s)
+    try:
+        wide = decoded.to_wide(resample_s)
+    except HilError as exc:
+        raise HilError(f"dyno file {p}: {exc}") from None
     if wide.empty:
         raise HilError(f"dyno file {p}: no frame of the DBC's messages found")
     wide = wide.reset_index()
@@ -299,7 +311,7 @@ def _find_column(
             return by_lower[mapped.lower()]
         raise HilError(
             f"dyno file {p}: no column {mapped!r} for {field} ({hint}); "
-            f"columns found: {', '.join(cols)}"
+            f"columns found: {_names(cols)}"
         )
     aliases = _ALIASES[field]
     for c in cols:
@@ -376,7 +388,7 @@ def load_dyno(
     if missing:
         raise HilError(
             f"dyno file {p}: no {' and no '.join(missing)} column found ({hint}); "
-            f"columns found: {', '.join(map(str, df.columns))}"
+            f"columns found: {_names(df.columns)}"
         )
 
     notes: list[str] = []
