@@ -430,7 +430,6 @@ def run_case(sc: Scenario, vcu: VcuSpec, bus: CaseBus, out: Path, *,
              startup_timeout_s: float | None = None) -> CaseResult:  # fmt: skip
     """Run one case on ``bus`` into ``out``; never raises for what the VCU does (the result
     says it), HilError only for a case that cannot be set up."""
-    from hil.can.codec import load_dbc  # noqa: F401  (DBC errors before anything starts)
     from hil.logs.recording import Recorder, RunInfo
     from hil.logs.rundir import write_json
     from hil.rig.nodes import Killed, Liveness, PeerLost, PlantNode, Stopped
@@ -484,7 +483,8 @@ def run_case(sc: Scenario, vcu: VcuSpec, bus: CaseBus, out: Path, *,
         try:
             node = PlantNode(cfg, plant_bus, clock=sc.clock, stop=stop,
                              command_timeout_s=limits.command_timeout_s,
-                             startup_timeout_s=limits.startup_timeout_s + 60.0,  # the watchdog's
+                             # the watchdog ends a start-up that takes too long, with the reason
+                             startup_timeout_s=limits.startup_timeout_s + 60.0,
                              peer_timeout_s=limits.peer_timeout_s, faults=sc.faults,
                              on_time=process, liveness=plant_liveness)  # fmt: skip
             holder["node"] = node
@@ -669,6 +669,10 @@ def run_cases(scenarios: Sequence[Scenario], plan: BusPlan, out: Path, *,
     n_jobs = 1 if not plan.parallel else max(1, min(jobs or (os.cpu_count() or 1), len(scenarios)))
 
     def one(i: int) -> CaseResult:
+        if stop_all is not None and stop_all.is_set():  # stopped by the user: run no more
+            return CaseResult(scenarios[i].name, scenarios[i].path, False, folders[i],
+                              specs[i].text, "", reason="not run: stopped by the user",
+                              error=True)  # fmt: skip
         try:
             r = run_case(scenarios[i], specs[i], plan.bus_for_case(), folders[i],
                          stop_all=stop_all, startup_timeout_s=startup_timeout_s)  # fmt: skip
