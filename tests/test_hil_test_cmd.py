@@ -202,5 +202,9 @@ def test_usage_errors_are_one_line(tmp_path, capsys):
     assert code == 2 and "unknown strategy 'fastest'" in err
     code, err = run(str(tmp_path / "none.toml"), "--vcu", "builtin")
     assert code == 2 and "no such file or folder" in err
+    code, err = run(str(SCENARIO), "--vcu", "python my_vcu.py --bus {bus}", "--bus",
+                    "pcan:PCAN_USBBUS1")  # fmt: skip
+    assert code == 2 and err.count("\n") == 1
+    assert err.startswith("error: cannot open bus pcan:PCAN_USBBUS1: python-can interface 'pcan'")
     code, err = run(str(SCENARIO), "--vcu", "builtin", "--segment", "10-20")
     assert code == 2 and "expected START:END in seconds" in err

@@ -73,6 +73,8 @@ def run(args: argparse.Namespace) -> int:
         raise HilError('--vcu: no VCU given and no scenario names one (vcu = "...")')
     plan = bus_plan(args.bus, needs_processes=any(not v.builtin for v in vcus),
                     options=bus_options(args))  # fmt: skip
+    if plan.fixed is not None:  # a missing driver or device: one line now, not per case
+        plan.fixed.open().shutdown()
     out = Path(args.out) if args.out else run_dir("recordings", "test")
     out.mkdir(parents=True, exist_ok=True)
     print(f"hil test: {len(scenarios)} scenario(s) on {plan.kind}"
