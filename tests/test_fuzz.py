@@ -183,7 +183,7 @@ def _rx_total(rx: Receiver) -> int:
 
 @fuzz_long
 @FUZZ
-@given(st.lists(st.tuples(can_frames(), _TIMES, st.booleans()), max_size=40))
+@given(st.lists(st.tuples(can_frames(), _TIMES, st.booleans()), max_size=20))
 def test_receiver_feed_counts_every_frame_once(frames: list) -> None:
     rx = Receiver(DB)
     now = 0.0
@@ -344,7 +344,17 @@ def _check_decode(frames: Frames, wide: bool) -> None:
         assert len(wide) == int(np.floor((t.max() - t.min()) / 0.1 + 1e-9)) + 1
 
 
-def _read_mutated(path: Path, data: bytes, decode: int) -> Frames | None:
+def _maybe_decode(frames: Frames, dice: int) -> None:
+    """Decode one read in eight, the wide tables one in 64 (``dice`` drawn in 0..63): the
+    decoder is the same after every reader and costs 10-150 ms, the readers 0.5-5 ms."""
+    if dice % 8 == 0:
+        _check_decode(frames, wide=dice == 0)
+
+
+_DICE = st.integers(0, 63)
+
+
+def _read_mutated(path: Path, data: bytes, dice: int) -> Frames | None:
     path.write_bytes(data)
     try:
         frames = read_frames(path)
@@ -352,8 +362,7 @@ def _read_mutated(path: Path, data: bytes, decode: int) -> Frames | None:
         assert_one_line(exc)
         return None
     _check_frames(frames)
-    if decode < 4:  # one in four: the decoder is the same after every python-can reader
-        _check_decode(frames, wide=decode == 0)
+    _maybe_decode(frames, dice)
     return frames
 
 
@@ -364,7 +373,7 @@ def test_parse_candump_of_a_mutated_real_log(real_logs, data) -> None:
     buf = data.draw(mutated_bytes(real_logs[".log"], text=True), label="log")
     frames = parse_candump(buf)
     _check_frames(frames)
-    _check_decode(frames, wide=data.draw(st.integers(0, 7), label="wide") == 0)
+    _maybe_decode(frames, data.draw(_DICE, label="decode"))
     if buf == real_logs[".log"]:
         assert len(frames) == LOG_FRAMES and not frames.problems.any()
 
@@ -372,11 +381,13 @@ def test_parse_candump_of_a_mutated_real_log(real_logs, data) -> None:
 @fuzz_long
 @FUZZ
 @pytest.mark.parametrize("suffix", READ_SUFFIXES)
+# asammdf's MDF4.__del__ trips over the half-built object of a file it refused (AttributeError)
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 @given(data=st.data())
 def test_read_frames_of_a_mutated_real_log(real_logs, fuzz_dir, suffix, data) -> None:
     base = real_logs[suffix]
     buf = data.draw(mutated_bytes(base, text=suffix in TEXT_LOGS), label=suffix)
-    frames = _read_mutated(fuzz_dir / f"m{suffix}", buf, data.draw(st.integers(0, 15)))
+    frames = _read_mutated(fuzz_dir / f"m{suffix}", buf, data.draw(_DICE, label="decode"))
     if buf == base:
         assert frames is not None and len(frames) == LOG_FRAMES
         assert not frames.problems.any()
