@@ -41,6 +41,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--only", action="append", default=[], metavar="PATTERN",
                    help="run only cases whose name (or clock/name) matches, repeatable, globs "
                    "(e.g. 'drop:*', 'lockstep/kill:vcu')")  # fmt: skip
+    g.add_argument("--extra", action="store_true",
+                   help="also one case of each other fault kind: skip-counter, wrong-length, "
+                   "force, unknown-id, restart:vcu")  # fmt: skip
     g.add_argument("--list", action="store_true", help="list the cases and exit")
     g.add_argument("--bus", metavar="SPEC",
                    help="bus of every case (default: a fresh python-can virtual channel per "
@@ -95,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
 
     from hil.rig.campaign import (
         Setup,
+        extra_cases,
         run_campaign,
         select_cases,
         standard_cases,
@@ -127,7 +131,10 @@ def run(args: argparse.Namespace) -> int:
                 f"{need:g} s (window, hold, recovery, peer timeout); use a longer segment, "
                 "--realtime-duration or an earlier --at"
             )
-    cases = select_cases(standard_cases(at, cfg.e2e, clocks, cfg.dt_s), args.only)
+    cases = standard_cases(at, cfg.e2e, clocks, cfg.dt_s)
+    if args.extra:
+        cases += extra_cases(at, clocks)
+    cases = select_cases(cases, args.only)
     if args.list:
         for c in cases:
             print(f"{c.id:<48} {c.faults[0]}")

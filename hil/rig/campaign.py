@@ -52,6 +52,7 @@ __all__ = [
     "Setup",
     "criteria_markdown",
     "evaluate",
+    "extra_cases",
     "out_of_range_signal",
     "run_campaign",
     "select_cases",
@@ -128,9 +129,9 @@ CRITERIA: dict[str, Criterion] = {c.key: c for c in (
     Criterion("out-of-range-undetectable", "out-of-range:M.S@T+1 (all ones inside the range)",
               "none", "tolerated", False, recover_extra=None, speed_bound_kmh=2.0,
               note="no plausibility check can see it; the deviation stays bounded"),
-    Criterion("output-drop", "drop:VCU_TorqueCmd|BrakeCmd|Status@T+1", "plant", "fallback", True,
+    Criterion("output-drop", "drop:VCU_TorqueCmd/BrakeCmd/Status@T+1", "plant", "fallback", True,
               "min_ok_state_invalid"),
-    Criterion("output-corrupt", "corrupt-crc:VCU_TorqueCmd|BrakeCmd|Status@T+1", "plant",
+    Criterion("output-corrupt", "corrupt-crc:VCU_TorqueCmd/BrakeCmd/Status@T+1", "plant",
               "fallback", True, "min_ok_state_invalid"),
     Criterion("info-drop", "drop:VCU_Demand@T+1", "plant", "held", False, recover_extra=None,
               speed_bound_kmh=0.5, note="VCU_Demand is information only: held, then left out; "
@@ -146,6 +147,23 @@ CRITERIA: dict[str, Criterion] = {c.key: c for c in (
               f"({PEER_TIMEOUT_S:g} s), exit 3, run.json interrupted"),
     Criterion("pause-vcu", f"pause:vcu@T+{PAUSE_S:g} (SIGSTOP, then SIGCONT)", "plant",
               "fallback", True, "min_ok_state_invalid", end="resume"),
+    # the other kinds of the fault format (hil faults --extra)
+    Criterion("skip-counter", "skip-counter:M@T+1,by=5", "vcu", "safe state", True,
+              "min_ok_state_invalid", 1,
+              note="every frame WRONG_SEQUENCE; after the timeout one in a while is taken as a "
+              "resync, not enough to be VALID; after the fault one more resync frame"),
+    Criterion("wrong-length", "wrong-length:M@T+1,dlc=6", "vcu", "safe state", True,
+              "min_ok_state_invalid"),
+    Criterion("force", "force:BMS_Status.soc@T+1,value=0.05", "none", "tolerated", False,
+              recover_extra=None,
+              note="a plausible wrong value passes every check (E2E protects the transport, not "
+              "the meaning): the VCU acts on it; checked: the value is on the wire in the window"),
+    Criterion("unknown-id", "unknown-id@T+5,id=0x7ff,rate_hz=100", "none", "tolerated", False,
+              recover_extra=None, speed_bound_kmh=0.5, note="counted as unknown id, ignored"),
+    Criterion("restart-vcu", "restart:vcu@T (SIGKILL, started again)", "plant", "held/fallback",
+              True, "min_ok_state_invalid", 1, end="the new VCU's first frame",
+              note="held, and fallback if the new VCU takes longer than the hold; its counters "
+              "start at 0: a resync (WRONG_SEQUENCE or a timeout) first"),
     Criterion("kill-plant", "kill:plant@T", "vcu", "stopped", False, recover_extra=None,
               note="run.json interrupted (killed); the VCU stops on its peer timeout, exit 3; "
               "in real time it is in safe state from hold_periods after the last frame"),
@@ -257,6 +275,27 @@ def standard_cases(at_s: float, params: E2EParams, clocks: Sequence[str] = CLOCK
     return out
 
 
+def extra_cases(at_s: float, clocks: Sequence[str] = CLOCKS) -> list[Case]:
+    """One case of each fault kind the standard set leaves out: skip-counter, wrong-length,
+    force, unknown-id and a VCU restart."""
+    t = round(at_s, 3)
+    w = WINDOW_S
+    out = []
+    for clock in clocks:
+        out += [
+            Case("skip-counter:BMS_Status", clock, "skip-counter",
+                 (f"skip-counter:BMS_Status@{t:g}+{w:g},by=5",), "BMS_Status", t, t + w),
+            Case("wrong-length:MCU1_Status", clock, "wrong-length",
+                 (f"wrong-length:MCU1_Status@{t:g}+{w:g},dlc=6",), "MCU1_Status", t, t + w),
+            Case("force:BMS_Status.soc", clock, "force",
+                 (f"force:BMS_Status.soc@{t:g}+{w:g},value=0.05",), "BMS_Status", t, t + w),
+            Case("unknown-id", clock, "unknown-id", (f"unknown-id@{t:g}+{FLOOD_S:g},id=0x7ff",),
+                 None, t, t + FLOOD_S),
+            Case("restart:vcu", clock, "restart-vcu", (f"restart:vcu@{t:g}",), None, t, t),
+        ]  # fmt: skip
+    return out
+
+
 def select_cases(cases: Sequence[Case], only: Sequence[str]) -> list[Case]:
     """The cases whose name or clock/name matches one of the glob patterns ``only`` (all if
     none); HilError when a pattern matches nothing."""
@@ -359,14 +398,19 @@ def _output_to(out: Path) -> Iterable[None]:
     sys.stdout.flush()
     sys.stderr.flush()
     saved = [os.dup(1), os.dup(2)]
+    streams = (sys.stdout, sys.stderr)
     files = [open(out / "stdout.txt", "wb"), open(out / "stderr.txt", "wb")]  # noqa: SIM115
     try:
         for fd, f in zip((1, 2), files, strict=True):
             os.dup2(f.fileno(), fd)
+        # this process's writes too, whatever sys.stdout/err were (a test runner's capture)
+        sys.stdout = open(1, "w", closefd=False, buffering=1)  # noqa: SIM115
+        sys.stderr = open(2, "w", closefd=False, buffering=1)  # noqa: SIM115
         yield
     finally:
         sys.stdout.flush()
         sys.stderr.flush()
+        sys.stdout, sys.stderr = streams
         for fd, s in zip((1, 2), saved, strict=True):
             os.dup2(s, fd)
             os.close(s)
@@ -378,11 +422,8 @@ def _worker(args: tuple[Setup, str, Case | None, str]) -> CaseResult:
     return _run_one(*args)
 
 
-def _warm(setup: Setup, barrier: Any) -> None:
-    """Pool initializer: import and compile the models (numba) in this worker, then wait for
-    the other workers, so that no real-time case runs beside another worker's compilation."""
-    import threading
-
+def _warm_models(setup: Setup) -> None:
+    """Import and compile (numba) what a case runs, in this process."""
     from hil.rig import runner  # noqa: F401  (the imports a case needs)
     from hil.sim.offline import build_plant, build_vcu
     from vcu_sim.strategies import warm_up
@@ -393,6 +434,15 @@ def _warm(setup: Setup, barrier: Any) -> None:
     plant.step(s0, plant.sense(s0), None)
     warm_up(cfg.plant.motor.efficiency_map)
     build_vcu(cfg)
+
+
+def _warm(setup: Setup, barrier: Any) -> None:
+    """Pool initializer: the models compiled in this worker (at once when forked from a warm
+    parent), then wait for the other workers, so that no real-time case runs beside another
+    worker's compilation."""
+    import threading
+
+    _warm_models(setup)
     with contextlib.suppress(threading.BrokenBarrierError):
         barrier.wait(timeout=300)
 
@@ -417,6 +467,8 @@ def run_campaign(
     clocks = [c for c in ("realtime", "lockstep") if any(x.clock == c for x in cases)]
     tags = itertools.count()
     runs: list[CaseResult] = []
+    if max(jobs, realtime_jobs) > 1 and multiprocessing.get_start_method() == "fork":
+        _warm_models(setup)  # compiled once here; the forked workers inherit it
     for clock in clocks:
         todo: list[Case | None] = [None, *(c for c in cases if c.clock == clock)]
         n = realtime_jobs if clock == "realtime" else jobs
@@ -617,6 +669,14 @@ def evaluate(r: CaseResult, base: CaseResult | None, p: E2EParams, dt: float) ->
     if case.criterion == "pause-vcu":
         resumed = [f["t_s"] for f in summary.get("process_faults", []) if f["action"] == "resume"]
         end_s = float(resumed[0]) if resumed and math.isfinite(resumed[0]) else end_s
+    elif case.criterion == "restart-vcu" and trace is not None:
+        # the fault ends with the new VCU's first frame (after the old one's last)
+        st = np.column_stack([trace[f"e2e_status_{n}"].to_numpy() for n in VCU_MESSAGES])
+        ok = np.isin(st, [FrameStatus.OK, FrameStatus.OK_SOME_LOST]).any(axis=1)
+        k_gap = _first(~ok, k0)
+        k_new = _first(ok, k_gap) if k_gap is not None else None
+        if k_new is not None:
+            end_s = k_new * dt
     m["end_s"] = end_s
     n_rec = crit.recover_periods(p)
     t_win = end_s + ((n_rec or 0) + slack + 3) * cycle_s if crit.reaction != "stopped" else math.inf
@@ -681,6 +741,8 @@ def evaluate(r: CaseResult, base: CaseResult | None, p: E2EParams, dt: float) ->
     want = crit.reaction
     if want == "tolerated":
         ok = reaction in ("tolerated", "held")  # no safe state, no fallback
+    elif want == "held/fallback":
+        ok = reaction in ("held", "fallback")
     elif want == "stopped":
         first = {"kill-vcu": "fallback", "kill-plant": "safe state" if realtime else "stopped"}
         ok = reaction.startswith(first[case.criterion]) and reaction.endswith("stopped")
@@ -690,7 +752,7 @@ def evaluate(r: CaseResult, base: CaseResult | None, p: E2EParams, dt: float) ->
     checks.append(("reaction", ok, f"{reaction} (expected {want})"))
 
     # held periods before the reaction -------------------------------------------------------------
-    if crit.hold and t_det is not None:
+    if crit.hold and t_det is not None and reaction != "held":
         if crit.detector == "vcu":
             t_off = vview.get("t_unusable_s")
         else:
@@ -705,7 +767,7 @@ def evaluate(r: CaseResult, base: CaseResult | None, p: E2EParams, dt: float) ->
     if n_rec is not None:
         if want == "safe state":
             t_back = vview.get("t_usable_again_s")
-        elif want == "fallback":
+        elif want in ("fallback", "held/fallback"):
             k_end = round(end_s / dt)
             after = np.flatnonzero(~extra_fb[k_end:]) if extra_fb.size > k_end else np.zeros(0)
             t_back = (k_end + int(after[0])) * dt if after.size else None
@@ -758,7 +820,9 @@ def evaluate(r: CaseResult, base: CaseResult | None, p: E2EParams, dt: float) ->
         checks.append(("log", False, str(log.get("log"))))
     else:
         pairs = [("plant", sent_p, log["logged_plant"])]
-        if case.criterion != "kill-plant":  # the VCU goes on after the plant (and its recorder)
+        # a killed plant's recorder misses what the VCU sends after; a restarted VCU's count
+        # is the new one's only
+        if case.criterion not in ("kill-plant", "restart-vcu"):
             pairs.append(("vcu", sent_v, log["logged_vcu"]))
         if sent_b:
             pairs.append(("bus faults", sent_b, log["logged_other"]))
@@ -771,8 +835,33 @@ def evaluate(r: CaseResult, base: CaseResult | None, p: E2EParams, dt: float) ->
             ok = last >= k_kill - 1 and log.get("log_steps_missing", 1) == 0
             checks.append(("log readback", ok, f"steps 0..{last} all in bus.log "
                            f"(kill at step {k_kill}; {log.get('log_steps_missing')} missing)"))  # fmt: skip
+    if case.criterion == "force":
+        f = parse_fault(case.faults[0])
+        vals = _logged_by_step(run_dir, f.message, f.signal, k0, round(f.end_s / dt))
+        sig = load_dbc().get_message_by_name(f.message).get_signal_by_name(f.signal)
+        want_v = f.param("value")
+        ok = vals.size > 0 and bool(np.all(np.abs(vals - want_v) <= sig.scale / 2 + _EPS))
+        checks.append(("on the wire", ok, f"{vals.size} frames of {f.message}.{f.signal} in "
+                       f"the window, {np.unique(vals)[:3].tolist()} (forced {want_v:g})"))  # fmt: skip
     r.measures = m
     r.checks = checks
+
+
+def _logged_by_step(run_dir: Path, message: str, signal: str, k0: int, k1: int) -> np.ndarray:
+    """Values of ``message.signal`` in bus.log sent in steps k0..k1-1 (a plant frame belongs to
+    the step of the DYNO_Sync that follows it)."""
+    from hil.logs.candump import read_frames
+    from hil.logs.decode import decode_frames
+
+    dec = decode_frames(read_frames(run_dir / "bus.log"), load_dbc(), check_e2e=False)
+    tab, sync = dec.tables.get(message), dec.tables.get(SYNC)
+    if tab is None or sync is None or tab.empty:
+        return np.zeros(0)
+    left = tab[[signal]].reset_index().sort_values("t_s", kind="stable")
+    right = sync[["step_counter"]].reset_index().sort_values("t_s", kind="stable")
+    both = pd.merge_asof(left, right, on="t_s", direction="forward")
+    sel = both["step_counter"].between(k0, k1 - 1)
+    return both.loc[sel, signal].to_numpy(float)
 
 
 def _when(case: Case) -> str:
