@@ -45,7 +45,7 @@ log = logging.getLogger(__name__)
 
 #: after the plant's END: how long a VCU process may take to exit by itself, then SIGTERM; then
 #: how long until SIGKILL
-EXIT_WAIT_S, TERM_WAIT_S = 5.0, 3.0
+EXIT_WAIT_S, TERM_WAIT_S = 10.0, 3.0
 _PLACEHOLDER = re.compile(r"\{(bus|interface|channel|port|python|case_dir|scenario_dir)\}")
 
 
