@@ -462,7 +462,7 @@ def test_validate_command_on_the_sample(tmp_path: Path, capsys):
     # alpha is logged on every step, as a gap where the car is not driving (hil.rerun.log)
     assert len(back["vcu/alpha"]) >= 11790
     assert 0 < int(back["vcu/alpha"].notna().sum()) < 11790
-    np.testing.assert_allclose(back["dyno/soc"].dropna().iloc[-1], 0.848, atol=1e-9)
+    np.testing.assert_allclose(back["dyno/soc"].dropna().iloc[-1], 84.8, atol=1e-7)  # percent
 
 
 def test_validate_command_bad_map_is_one_line(tmp_path: Path, capsys):
