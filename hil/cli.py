@@ -11,8 +11,21 @@ import sys
 from hil.errors import HilError
 
 #: Subcommand modules in ``hil.commands``, in the order ``hil --help`` lists them.
-COMMANDS = ("sim", "paper", "run", "plant", "vcu", "vcan", "decode", "replay", "validate", "sweep",
-            "calibrate", "test", "faults")
+COMMANDS = (
+    "sim",
+    "paper",
+    "run",
+    "plant",
+    "vcu",
+    "vcan",
+    "decode",
+    "replay",
+    "validate",
+    "sweep",
+    "calibrate",
+    "test",
+    "faults",
+)
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:

@@ -93,8 +93,7 @@ def _pair(faults, own=("VCU_TorqueCmd",), **kw):
     raw = can.Bus(interface="virtual", channel=ch)
     peer = can.Bus(interface="virtual", channel=ch)
     t = {"now": 0.0}
-    fb = FaultyBus(raw, [parse_fault(x) for x in faults], DB, own=own, clock=lambda: t["now"],
-                   **kw)
+    fb = FaultyBus(raw, [parse_fault(x) for x in faults], DB, own=own, clock=lambda: t["now"], **kw)
     return fb, peer, t
 
 

@@ -273,7 +273,9 @@ def test_even_split_braking_and_speed_limit_numbers() -> None:
     # the BMS discharge power limits the demand: 118 V x 100 A / (6000 rpm in rad/s)
     weak = fv.even_split({**base, "brake_cmd": 0.0, "accel_pedal": 1.0, "em1_speed_rpm": 6000.0,
                           "em2_speed_rpm": 6000.0, "max_discharge_current_a": 100.0}, cal)  # fmt: skip
-    assert weak["drive_torque_demand_nm"] == pytest.approx(11800.0 / (6000.0 * 3.141592653589793 / 30.0))
+    assert weak["drive_torque_demand_nm"] == pytest.approx(
+        11800.0 / (6000.0 * 3.141592653589793 / 30.0)
+    )
     assert weak["alpha"] == 0.5
 
 

@@ -43,7 +43,7 @@ def test_counter_check_follows_profile_1_2() -> None:
 def test_first_frame_makes_the_message_valid_at_once() -> None:
     s = sup()
     assert s.state == E2EState.NODATA and not s.usable()
-    (status, usable), = run(s, [3])
+    ((status, usable),) = run(s, [3])
     assert status == FrameStatus.OK and usable and s.state == E2EState.VALID
 
 
@@ -51,8 +51,14 @@ def test_a_valid_frame_after_a_corrupt_one_is_accepted_and_nothing_falls_back() 
     """The bug of issue 11: the frame after a bad-CRC frame was rejected as a counter error."""
     s = sup()
     res = run(s, [0, 1, "crc", 3, 4, 5])
-    assert [r[0] for r in res] == [FrameStatus.OK, FrameStatus.OK, FrameStatus.CRC_ERROR,
-                                   FrameStatus.OK_SOME_LOST, FrameStatus.OK, FrameStatus.OK]
+    assert [r[0] for r in res] == [
+        FrameStatus.OK,
+        FrameStatus.OK,
+        FrameStatus.CRC_ERROR,
+        FrameStatus.OK_SOME_LOST,
+        FrameStatus.OK,
+        FrameStatus.OK,
+    ]
     assert all(u for _, u in res), "a single corrupt frame is held over, never a fallback"
     assert s.state == E2EState.VALID
 

@@ -55,8 +55,10 @@ def test_plant_takes_any_object_with_the_command_fields() -> None:
     assert (a.hyd_brake_front_nm, a.hyd_brake_rear_nm) == (30.0, 20.0)
 
 
-@pytest.mark.parametrize("overrides", [{}, {"vehicle.wheel_radius_m": 0.3,
-                                            "brakes.front_share": 0.6, "vehicle.mass_kg": 1500.0}])
+@pytest.mark.parametrize(
+    "overrides",
+    [{}, {"vehicle.wheel_radius_m": 0.3, "brakes.front_share": 0.6, "vehicle.mass_kg": 1500.0}],
+)
 def test_vcu_calibration_is_the_tomls_values(overrides: dict[str, float]) -> None:
     cfg = load_config(overrides=overrides)
     cal = cfg.vcu.calibration

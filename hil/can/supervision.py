@@ -110,11 +110,15 @@ class E2EParams:
         for name in ("min_ok_state_init", "min_ok_state_valid", "min_ok_state_invalid"):
             v = getattr(self, name)
             if not 1 <= v <= self.window_size:
-                raise HilError(f"config e2e.{name} = {v}: expected 1..window_size ({self.window_size})")
+                raise HilError(
+                    f"config e2e.{name} = {v}: expected 1..window_size ({self.window_size})"
+                )
         for name in ("max_error_state_init", "max_error_state_valid", "max_error_state_invalid"):
             v = getattr(self, name)
             if not 0 <= v <= self.window_size:
-                raise HilError(f"config e2e.{name} = {v}: expected 0..window_size ({self.window_size})")
+                raise HilError(
+                    f"config e2e.{name} = {v}: expected 0..window_size ({self.window_size})"
+                )
         if self.hold_periods < 0:
             raise HilError(f"config e2e.hold_periods = {self.hold_periods}: expected >= 0")
         if not self.timeout_cycles > 0:

@@ -329,7 +329,9 @@ def build_config(
     known = {f.name for f in fields(E2EParams)}
     if not isinstance(e2e_sec, dict) or set(e2e_sec) - known:
         bad = sorted(set(e2e_sec) - known) if isinstance(e2e_sec, dict) else [repr(e2e_sec)]
-        raise HilError(f"config [e2e]: unknown {', '.join(bad)} (expected {', '.join(sorted(known))})")
+        raise HilError(
+            f"config [e2e]: unknown {', '.join(bad)} (expected {', '.join(sorted(known))})"
+        )
     e2e = _build(E2EParams, e2e_sec, "e2e", {k: NONNEG for k in known})
     repeat = cyc.get("repeat", OPTIONAL_KEYS["cycle.repeat"])
     if isinstance(repeat, bool) or not isinstance(repeat, int) or repeat < 1:
