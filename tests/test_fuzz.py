@@ -642,11 +642,11 @@ def test_load_cycle(fuzz_dir, data) -> None:
 @fuzz_long
 @FUZZ
 @given(st.data())
-@example(data=None)
+@example(data=b'"peed\n"p')  # was two lines: a quoted header with a newline, as it is
+@example(data=b"speed_rpm,-176.4,-1")  # was ValueError: nanmax of no rows (long run)
 def test_load_efficiency_map(fuzz_dir, data) -> None:
     path = fuzz_dir / "m.csv"
-    # found by fuzzing: a quoted header with a newline made the message two lines
-    path.write_bytes(b'"peed\n"p' if data is None else data.draw(mutated_table(MAP_CSV)))
+    path.write_bytes(data if isinstance(data, bytes) else data.draw(mutated_table(MAP_CSV)))
     emap = _loads(data_io.load_efficiency_map, str(path))
     if emap is not None:
         eta = emap.efficiency
@@ -656,13 +656,19 @@ def test_load_efficiency_map(fuzz_dir, data) -> None:
 @fuzz_long
 @FUZZ
 @given(st.data())
+@example(data=b"speed_rpm,max_drive_torque_nm,max_regen_torque_nm\n")  # was accepted: no rows
 def test_load_torque_limits(fuzz_dir, data) -> None:
     path = fuzz_dir / "l.csv"
-    path.write_bytes(data.draw(mutated_table(LIMITS_CSV)))
+    path.write_bytes(data if isinstance(data, bytes) else data.draw(mutated_table(LIMITS_CSV)))
     out = _loads(data_io.load_torque_limits, str(path))
     if out is not None:
         speed, drive, regen = out
-        assert (np.diff(speed) > 0).all() and (drive >= 0).all() and (regen >= 0).all()
+        assert (
+            len(speed) >= 2
+            and (np.diff(speed) > 0).all()
+            and (drive >= 0).all()
+            and (regen >= 0).all()
+        )
 
 
 # --------------------------------------------------------------------------------------------

@@ -125,6 +125,8 @@ def load_efficiency_map(name_or_path: str) -> EfficiencyMap:
         torque = np.array([float(c) for c in df.columns[1:]])
     except ValueError:
         raise HilError(f"motor map {path}: torque column headers must be numbers (Nm)") from None
+    if len(df) < 2:  # an axis of fewer than 2 points interpolates nothing (and nanmax fails)
+        raise HilError(f"motor map {path}: needs at least 2 speed rows, found {len(df)}")
     speed = pd.to_numeric(df["speed_rpm"], errors="coerce").to_numpy(float)
     eta = df.iloc[:, 1:].apply(pd.to_numeric, errors="coerce").to_numpy(float)
     if not np.all(np.isfinite(speed)) or not np.all(np.isfinite(eta)):
@@ -148,6 +150,8 @@ def load_torque_limits(name_or_path: str) -> tuple[np.ndarray, np.ndarray, np.nd
         raise HilError(
             f"motor limits {path}: expected columns {','.join(need)}, found {_names(df.columns)}"
         )
+    if len(df) < 2:
+        raise HilError(f"motor limits {path}: needs at least 2 speed rows, found {len(df)}")
     arr = df[need].apply(pd.to_numeric, errors="coerce").to_numpy(float)
     if not np.all(np.isfinite(arr)):
         raise HilError(
