@@ -322,7 +322,6 @@ def _segment(tmp_path: Path, seconds: int) -> str:
 
 
 @pytest.mark.vcan
-@pytest.mark.vcan_extra  # CI covers this path with tests/test_hil_test_cmd.py's vcan test
 def test_hil_plant_and_foreign_vcu_as_two_processes_over_vcan(vcan_channel, tmp_path) -> None:
     cycle = _segment(tmp_path, 60)
     bus = f"socketcan:{vcan_channel}"
