@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import json
 import random
-import subprocess
-import sys
 import threading
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -337,22 +335,50 @@ def test_killed_plant_process_leaves_a_complete_log_and_the_vcu_stops_in_one_lin
 @pytest.mark.vcan
 @pytest.mark.vcan_extra  # not yet passed as a whole in the VM: run with HIL_VCAN_EXTRA=1
 def test_campaign_subset_over_vcan_with_the_vcu_as_a_process(vcan_channel, tmp_path) -> None:
-    only = ["drop:VCU_TorqueCmd", "corrupt-once:DYNO_Driver", "kill:vcu"]
-    cmd = [sys.executable, "-m", "hil.cli", "faults", "--bus", f"socketcan:{vcan_channel}",
-           "--processes", "--clocks", "lockstep", "--segment", "10:22", "--at", "2",
-           "--strategy", "even", "--out", str(tmp_path)]  # fmt: skip
-    for o in only:
-        cmd += ["--only", o]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
-    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]
-    suite = ET.parse(tmp_path / "junit.xml").getroot().find("testsuite")
-    assert sorted(c.get("name") for c in suite.findall("testcase")) == sorted(only)
-    assert suite.get("failures") == "0"
-    doc = json.loads((tmp_path / "verdicts.json").read_text())
-    by = {x["name"]: x for x in doc["results"]}
-    kill = by["kill:vcu"]["measures"]
-    assert kill["exit_code"] == 3 and kill["survivor_says"].startswith("plant: VCU silent")
-    drop = by["drop:VCU_TorqueCmd"]["measures"]
-    assert drop["detect_latency_ms"] == 0 and drop["reaction"] == "fallback"
+    """Three cases of the campaign (a VCU output lost at the plant, one corrupt VCU input, a
+    VCU paused by SIGSTOP/SIGCONT) in one lock-step run over vcan0 with hil plant and hil vcu as
+    two OS processes, judged by the campaign in each fault's window against the DBC-quantised
+    offline run (which a fault-free lock-step run over vcan0 equals exactly, see
+    tests/test_hil_vcan.py). One run: a process start costs ~2 min under the VM's emulation."""
+    from hil.rig.campaign import evaluate
+    from hil.sim.offline import simulate
+
+    cycle = _segment_csv(tmp_path / "segment.csv", 10.0, 24.0)
+    picks = {"drop:VCU_TorqueCmd": 2.0, "corrupt-once:DYNO_Driver": 5.0, "pause:vcu": 8.0}
+    cases = []
+    for name, at in picks.items():
+        (c,) = select_cases(standard_cases(at, P, ("lockstep",)), [f"lockstep/{name}"])
+        cases.append(c)
+    out = tmp_path / "run"
+    out.mkdir()
+    code, _ = run_processes(
+        ["--strategy", "even", "--cycle", cycle], parse_bus_spec(f"socketcan:{vcan_channel}"),
+        "lockstep", out, record="log", stop=threading.Event(),
+        faults=[parse_fault(f) for c in cases for f in c.faults],
+        plant_argv=["--command-timeout", "0.5", "--peer-timeout", "5"],
+        vcu_argv=["--peer-timeout", "5"],
+    )  # fmt: skip
+    assert code == 0
+    cfg = CFG.with_overrides({"cycle.name": cycle, "strategy.name": "even"})
+    ref = simulate(cfg, quantize=True).trace
+    ref["fallback"] = False
+    (tmp_path / "offline").mkdir()
+    ref.to_parquet(tmp_path / "offline" / "trace.parquet")
+    base = CaseResult("lockstep", None, str(tmp_path / "offline"), 0, 0.0)
+    results = []
+    for c in cases:
+        r = CaseResult("lockstep", c, str(out), code, 0.0)
+        evaluate(r, base, P, CFG.dt_s)
+        # the speed bound is against a run without the earlier faults of this one: left out
+        bad = [x for x in r.checks if not x[1] and x[0] != "speed"]
+        assert not bad, (c.name, bad, r.measures)
+        results.append(r)
+    drop, once, pause = (r.measures for r in results)
+    assert drop["detected_by"] == "plant rx VCU_TorqueCmd NO_NEW_DATA"
+    assert drop["detect_latency_ms"] == 0 and round(drop["recover_ms"]) == 200
+    assert drop["held_periods"] == P.hold_periods and drop["reaction"] == "fallback"
+    assert once["detected_by"] == "vcu rx DYNO_Driver CRC_ERROR" and once["reaction"] == "held"
+    assert pause["reaction"] == "fallback" and pause["held_periods"] == P.hold_periods
+    assert pause["recover_ms"] <= P.min_ok_state_invalid * PERIOD_MS
     assert drop["plant_frames_sent"] == drop["logged_plant"]
     assert drop["vcu_frames_sent"] == drop["logged_vcu"]
