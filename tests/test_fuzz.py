@@ -405,6 +405,21 @@ def test_the_real_logs_read_back_frame_for_frame(real_logs, fuzz_dir) -> None:
                                    atol=2e-6 if suffix != ".trc" else 1e-3)  # fmt: skip
 
 
+CORPUS = Path(__file__).with_name("fuzz_corpus")
+
+
+@pytest.mark.parametrize("name", ["segv_asammdf_1.mf4", "segv_asammdf_2.mf4"])
+def test_a_reader_crashing_on_a_corrupt_file_is_a_one_line_error(name: str) -> None:
+    # found by fuzzing: two changed bytes of a real .mf4 (1: offsets 2494 and 3209, 2: 3796 and
+    # 6912, of 8712) make asammdf's get_channel_raw_bytes read out of bounds: SIGSEGV, the whole
+    # process dead. read_frames reads .mf4 in a forked child and says so in one line.
+    with pytest.raises(
+        HilError, match=r"\.mf4 reader \(python-can/asammdf\) crashed \(SIGSEGV\)"
+    ) as exc:
+        read_frames(CORPUS / name)
+    assert_one_line(exc.value)
+
+
 def test_corrupt_timestamps_and_ids_are_garbage_not_frames(fuzz_dir) -> None:
     # found by fuzzing: a flipped digit of a csv time stamp read as nan, an id beyond 29 bits
     # (a later int overflow); such records are counted as unreadable, the rest is kept

@@ -23,7 +23,12 @@ from hil.logs.frames import Frames, Problems
 
 log = logging.getLogger(__name__)
 
-__all__ = ["parse_candump", "read_frames"]
+__all__ = ["ISOLATED_SUFFIXES", "parse_candump", "read_frames"]
+
+#: Formats read in a forked child process: asammdf (python-can's MF4Reader) trusts the record
+#: sizes and offsets of the file and reads out of bounds on a corrupt one (SIGSEGV, found by
+#: fuzzing), which would kill the whole process.
+ISOLATED_SUFFIXES = (".mf4",)
 
 _CAN_ERR_FLAG = 0x20000000
 _MAX_ID = 0x1FFFFFFF  # 29-bit extended id
@@ -58,7 +63,7 @@ def read_frames(path: str | Path) -> Frames:
             raise HilError(f"log {p}: cannot read ({exc.strerror or exc})") from None
         frames = parse_candump(buf)
     else:
-        frames = _read_with_python_can(p)
+        frames = _read_isolated(p) if suffix in ISOLATED_SUFFIXES else _read_with_python_can(p)
     frames.path = p
     pr = frames.problems
     skipped = pr.remote_frames + pr.fd_frames + pr.error_frames
@@ -542,6 +547,55 @@ def _read_with_python_can(p: Path) -> Frames:
         line=np.asarray(lines, np.uint32),
         problems=problems,
     )
+
+
+def _read_isolated(p: Path) -> Frames:
+    """``_read_with_python_can`` in a forked child (a few ms: the modules are loaded already), so
+    a reader that crashes the process on a corrupt file is a HilError here, not a dead ``hil``.
+    Without ``os.fork`` (not POSIX) the file is read in this process."""
+    import os
+    import pickle
+    import signal
+
+    if not hasattr(os, "fork"):
+        return _read_with_python_can(p)
+    import can.io.mf4  # noqa: F401  (loaded here once, not in every child)
+
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: read, send the result, leave without any cleanup of the parent's
+        try:
+            os.close(r)
+            import faulthandler
+
+            faulthandler.disable()  # a crash here is reported by the parent, in one line
+            try:
+                result: tuple[str, Any] = ("frames", _read_with_python_can(p))
+            except HilError as exc:
+                result = ("error", str(exc))
+            except BaseException as exc:  # noqa: BLE001 - whatever it is, the parent says it
+                result = ("error", f"log {p}: cannot read as {p.suffix} ({_one_line(exc)})")
+            with os.fdopen(w, "wb") as fh:
+                fh.write(pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL))
+        finally:
+            os._exit(0)
+    os.close(w)
+    with os.fdopen(r, "rb") as fh:
+        payload = fh.read()
+    _, status = os.waitpid(pid, 0)
+    if os.WIFSIGNALED(status):
+        try:
+            name = signal.Signals(os.WTERMSIG(status)).name
+        except ValueError:
+            name = f"signal {os.WTERMSIG(status)}"
+        raise HilError(f"log {p}: the {p.suffix} reader (python-can/asammdf) crashed ({name}): "
+                       "the file is corrupt")  # fmt: skip
+    if not payload:
+        raise HilError(f"log {p}: the {p.suffix} reader exited without a result")
+    kind, value = pickle.loads(payload)
+    if kind == "error":
+        raise HilError(value)
+    return value
 
 
 def _one_line(exc: BaseException) -> str:
