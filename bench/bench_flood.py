@@ -2,8 +2,8 @@
 
 Real-time HIL runs (plant and VCU as threads on python-can's virtual bus, the campaign's
 setting) of the first S seconds of NEDC, alternately without and with ``flood@1+S,load=0.5``
-(id 0x001, 50 % of 500 kbit/s: ~2 200 frames/s, every one received and counted as an unknown id
-by the VCU and the recorder). Per run: the VCU task's period jitter (median, p99, max of
+(id 0x001, 50 % of 500 kbit/s: ~2 200 frames/s from 1 s to 3 s before the end, every one
+received and counted as an unknown id by the VCU, and recorded). Per run: the VCU task's period jitter (median, p99, max of
 |period - 100 ms|), its deadline misses (start late + compute > one period), the plant's
 jitter p99, the VCU's safe-state steps and the flood frames sent. Reports the medians over the
 repeats of each variant, and the host's load average, since real time on a shared host is
@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import statistics
 import sys
 import tempfile
@@ -45,6 +46,7 @@ KEYS = {
     "vcu_safe_state_steps": "VCU safe-state steps",
     "plant_fallback_steps": "plant fallback steps",
     "plant_faults_bus_frames_sent": "flood frames sent",
+    "vcu_unknown_id_frames": "flood frames the VCU received (unknown id)",
 }
 
 
@@ -57,6 +59,8 @@ def one_run(cycle_csv: str, strategy: str, flood_s: float | None, out: Path, tag
     if code != 0:
         raise SystemExit(f"bench_flood: run {tag} ended with exit {code}")
     row = {k: s.get(k, 0) for k in KEYS}
+    m = re.search(r"unknown id (\d+)", str(s.get("vcu_rx", "")))
+    row["vcu_unknown_id_frames"] = int(m.group(1)) if m else 0
     row["wall_s"] = time.monotonic() - t0
     row["load1"] = os.getloadavg()[0]
     return row
@@ -78,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         pd.DataFrame({"time_s": c.time_s[keep], "speed_kmh": c.speed_kmh[keep]}).to_csv(
             seg, index=False
         )
-        flood_s = args.duration - 1.0
+        flood_s = args.duration - 3.0  # ends before the run does
         rows: dict[str, list[dict]] = {"no flood": [], "50 % flood": []}
         for i in range(args.repeats):  # interleaved: both see the same drift of the host
             for name, fl in (("no flood", None), ("50 % flood", flood_s)):

@@ -575,7 +575,7 @@ class FaultyBus(can.BusABC):
         burst_s = 0.01
         started = False
         next_t = time.monotonic()
-        sent = 0
+        sent = burst = 0
         while not self._stop.is_set():
             t = self._clock()
             if not (f.start_s <= t < (f.end_s if f.duration_s else f.start_s + 1.0)):
@@ -596,10 +596,12 @@ class FaultyBus(can.BusABC):
                 except can.CanError:
                     break
                 sent += 1
+                burst += 1
+            with self._lock:  # counted as they go: a flood still running at the report counts
+                self.bus_fault_frames += burst
+            burst = 0
             next_t += due / rate
             self._stop.wait(max(0.0, min(burst_s, next_t - time.monotonic())))
-        with self._lock:
-            self.bus_fault_frames += sent
         if started:
             self._event(self._clock(), f, f"0x{fid:03x}", f"stopped after {sent} frames", "bus")
 
