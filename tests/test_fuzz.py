@@ -739,6 +739,7 @@ def _check_config(cfg: RunConfig) -> None:
 @example(_edit_config("soc_points = [0.0,", "soc_points = [nan,"))  # accepted
 @example(_edit_config("[vehicle]", "[veh\udcc3icle]"))  # was UnicodeDecodeError
 @example(_edit_config("front_share = 0.65", "fropt_share = 0.65"))  # was TypeError: BrakeParams
+@example(_edit_config('"advisor_mc_pm49_efficiency.csv"', "9" * 400))  # OSError ENAMETOOLONG
 def test_load_config_from_mutated_toml(fuzz_dir, raw: bytes) -> None:
     path = fuzz_dir / "v.toml"
     path.write_bytes(raw)
@@ -767,6 +768,7 @@ _KEYS = [
 @example("vehicle.mass_kg=" + "9" * 400)  # was OverflowError: float() of the integer
 @example("vehicle.mass_kg=" + "[" * 5000)  # was RecursionError in tomllib
 @example("strategy.seed=" + "1" * 4400)  # was ValueError: more than 4300 digits
+@example("strategy.anlpso=nan")  # was TypeError: a number where a table belongs (long run)
 def test_set_override_parses_and_loads_or_is_one_line(text: str) -> None:
     try:
         key, value = parse_override(text)

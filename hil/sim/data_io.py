@@ -60,7 +60,7 @@ def sha256_of(path: Path) -> str:
 
 
 def _read_csv(path: Path, what: str) -> pd.DataFrame:
-    if not path.is_file():
+    if not _is_file(path):
         raise HilError(f"{what} file {path} not found")
     try:
         return pd.read_csv(path, comment="#")
@@ -163,12 +163,20 @@ def load_torque_limits(name_or_path: str) -> tuple[np.ndarray, np.ndarray, np.nd
     return arr[:, 0], arr[:, 1], arr[:, 2]
 
 
+def _is_file(path: Path) -> bool:
+    """``Path.is_file`` that is False for a name the OS refuses (too long: ENAMETOOLONG)."""
+    try:
+        return path.is_file()
+    except OSError:
+        return False
+
+
 def _resolve(name_or_path: str, sub: str) -> Path:
     p = Path(name_or_path)
-    if p.is_file():
+    if _is_file(p):
         return p
     builtin = DATA_DIR / sub / name_or_path
-    return builtin if builtin.is_file() else p
+    return builtin if _is_file(builtin) else p
 
 
 def _check_axis(path: Path, name: str, axis: np.ndarray) -> None:
