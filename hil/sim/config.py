@@ -172,6 +172,8 @@ def _num(sec: dict[str, Any], section: str, key: str, lo: float | None = None,
 
 
 def _build(cls, sec: dict[str, Any], section: str, ranges: dict[str, tuple]) -> Any:
+    if not isinstance(sec, dict):  # e.g. --set strategy.anlpso=nan
+        raise HilError(f"config [{section}]: expected a table of keys, got {sec!r:.40}")
     kwargs = {}
     for f in fields(cls):
         if f.name not in sec:
