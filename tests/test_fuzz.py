@@ -769,6 +769,7 @@ _KEYS = [
 @example("vehicle.mass_kg=" + "[" * 5000)  # was RecursionError in tomllib
 @example("strategy.seed=" + "1" * 4400)  # was ValueError: more than 4300 digits
 @example("strategy.anlpso=nan")  # was TypeError: a number where a table belongs (long run)
+@example("motor.efficiency_map=\r")  # was two lines: 'motor map file \r not found' (long run)
 def test_set_override_parses_and_loads_or_is_one_line(text: str) -> None:
     try:
         key, value = parse_override(text)
