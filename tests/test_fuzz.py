@@ -493,22 +493,33 @@ _UNIT_TEXT = st.one_of(
 )  # fmt: skip
 
 
-def _check_dyno(d: dyno.DynoData) -> None:
+def _dyno_problem(d: dyno.DynoData) -> str | None:
+    """What is wrong with a loaded dyno table (None: nothing)."""
     n = len(d.time_s)
-    assert n >= 2 and d.speed_kmh.shape == (n,)
-    assert np.isfinite(d.time_s).all() and np.isfinite(d.speed_kmh).all()
-    assert (np.diff(d.time_s) > 0).all()  # sorted, duplicates dropped
+    if n < 2 or d.speed_kmh.shape != (n,):
+        return f"{n} rows, speed shape {d.speed_kmh.shape}"
+    if not (np.isfinite(d.time_s).all() and np.isfinite(d.speed_kmh).all()):
+        return "non-finite time or speed"
+    if not (np.diff(d.time_s) > 0).all():  # sorted, duplicates dropped
+        return "time not strictly increasing"
     for arr in (d.soc, d.current_a, d.voltage_v):
-        assert arr is None or arr.shape == (n,)
+        if arr is not None and arr.shape != (n,):
+            return f"a column of shape {arr.shape} beside {n} rows"
+    return None
 
 
-def _load_dyno(path: Path, *args) -> None:
+def _load_dyno(path: Path, *args) -> dyno.DynoData | HilError:
+    """The loaded table, or the HilError it was refused with (any other exception escapes)."""
     try:
-        d = dyno.load_dyno(path, *args)
+        return dyno.load_dyno(path, *args)
     except HilError as exc:
-        assert_one_line(exc)
-        return
-    _check_dyno(d)
+        return exc
+
+
+def _is_one_line_error(outcome: object) -> bool:
+    """A user error of one non-empty line, as assert_one_line demands."""
+    text = str(outcome)
+    return isinstance(outcome, HilError) and bool(text.strip()) and not re.search(r"[\n\r]", text)
 
 
 @fuzz_long
@@ -523,7 +534,8 @@ def test_load_dyno_csv(fuzz_dir, data, column_map, units) -> None:
     raw = DYNO_CSV if data is None else data.draw(mutated_table(DYNO_CSV), label="csv")
     path = fuzz_dir / "d.csv"
     path.write_bytes(raw)
-    _load_dyno(path, column_map, units)
+    outcome = _load_dyno(path, column_map, units)
+    assert _is_one_line_error(outcome) or _dyno_problem(outcome) is None, outcome
 
 
 def test_dyno_column_names_with_line_breaks_stay_one_line(fuzz_dir) -> None:
@@ -587,7 +599,8 @@ def test_load_dyno_xlsx(fuzz_dir, data) -> None:
     wb.save(path)
     if data.draw(st.booleans(), label="damage the file"):
         path.write_bytes(data.draw(mutated_bytes(path.read_bytes(), text=False, max_ops=2)))
-    _load_dyno(path)
+    outcome = _load_dyno(path)
+    assert _is_one_line_error(outcome) or _dyno_problem(outcome) is None, outcome
 
 
 MAP_TOML = b"""[columns]
