@@ -186,18 +186,10 @@ def _udp_bus() -> tuple[str, int]:
 
 
 def _udp_reason(group: str, port: int) -> str | None:
-    try:
-        a = open_bus(parse_bus_spec(f"udp_multicast:{group}", kwargs={"port": port}))
-        b = open_bus(parse_bus_spec(f"udp_multicast:{group}", kwargs={"port": port}))
-    except HilError as exc:
-        return str(exc)
-    try:
-        a.send(can.Message(arbitration_id=0x7AB, data=b"\x01" * 8, is_extended_id=False))
-        got = b.recv(timeout=2.0)
-    finally:
-        a.shutdown()
-        b.shutdown()
-    return None if got is not None else "udp_multicast: no loopback delivery on this host"
+    from hil.testing.buses import CaseBus, udp_multicast_reason
+
+    spec = parse_bus_spec(f"udp_multicast:{group}", kwargs={"port": port})
+    return udp_multicast_reason(CaseBus(spec))
 
 
 def _segment(tmp_path: Path, seconds: float) -> Path:

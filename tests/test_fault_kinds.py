@@ -227,25 +227,12 @@ def test_docs_have_the_criteria_table_of_the_code() -> None:
 
 def _udp_group() -> str | None:
     """A fresh multicast group when python-can's udp_multicast delivers here, else None."""
-    import can
+    from hil.can.bus import parse_bus_spec
+    from hil.testing.buses import CaseBus, udp_multicast_reason
 
-    try:
-        import msgpack  # noqa: F401  (udp_multicast's serialiser)
-    except ImportError:
-        return None
     group = f"239.{random.randint(1, 254)}.{random.randint(1, 254)}.{random.randint(1, 254)}"
-    try:
-        a = can.Bus(interface="udp_multicast", channel=group)
-        b = can.Bus(interface="udp_multicast", channel=group)
-    except Exception:
-        return None
-    try:
-        a.send(can.Message(arbitration_id=0x7AB, data=b"\x01" * 8, is_extended_id=False))
-        got = b.recv(timeout=2.0)
-    finally:
-        a.shutdown()
-        b.shutdown()
-    return group if got is not None else None
+    reason = udp_multicast_reason(CaseBus(parse_bus_spec(f"udp_multicast:{group}")))
+    return group if reason is None else None
 
 
 def _complete_until(log: Path, k_last: int) -> None:

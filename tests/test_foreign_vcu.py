@@ -115,23 +115,9 @@ def assert_same_as_builtin(trace: pd.DataFrame, summary: dict, cfg: RunConfig) -
 
 def _udp_reason() -> str | None:
     """None when python-can's udp_multicast works on this host, else why not."""
-    try:
-        import msgpack  # noqa: F401  (udp_multicast's serialiser, not a project dependency)
-    except ImportError:
-        return "python-can's udp_multicast needs msgpack (not installed)"
-    group = f"239.{random.randint(1, 254)}.{random.randint(1, 254)}.{random.randint(1, 254)}"
-    try:
-        a = can.Bus(interface="udp_multicast", channel=group)
-        b = can.Bus(interface="udp_multicast", channel=group)
-    except Exception as exc:
-        return f"udp_multicast unusable here: {exc}"
-    try:
-        a.send(can.Message(arbitration_id=0x7AB, data=b"\x01" * 8, is_extended_id=False))
-        got = b.recv(timeout=2.0)
-    finally:
-        a.shutdown()
-        b.shutdown()
-    return None if got is not None else "udp_multicast: no loopback delivery on this host"
+    from hil.testing.buses import udp_multicast_reason
+
+    return udp_multicast_reason()
 
 
 def test_foreign_vcu_in_a_thread_matches_builtin_even_no_regen() -> None:

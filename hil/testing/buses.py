@@ -104,11 +104,12 @@ class BusPlan:
         return CaseBus(parse_bus_spec(f"udp_multicast:{group}", **opts))
 
 
-def udp_multicast_reason() -> str | None:
-    """None when python-can's udp_multicast works on this host, else why not."""
+def udp_multicast_reason(bus: CaseBus | None = None) -> str | None:
+    """None when python-can's udp_multicast delivers a frame between two buses on ``bus``
+    (default: a fresh group and port), else why not."""
     if importlib.util.find_spec("msgpack") is None:  # udp_multicast's serialiser
         return "python-can's udp_multicast needs msgpack (pip install msgpack)"
-    bus = BusPlan("udp_multicast").bus_for_case()
+    bus = bus or BusPlan("udp_multicast").bus_for_case()
     try:
         a, b = bus.open(), bus.open()
     except HilError as exc:
