@@ -365,6 +365,18 @@ class _RxState:
         return self.sup.last_valid_s
 
 
+def _narrower_than_bits(sig: Any) -> bool:
+    """Whether a signal's DBC range is narrower than what its bits can carry, so a received
+    value can be out of range (only those are checked per frame)."""
+    if sig.minimum is None or sig.maximum is None:
+        return False
+    n = sig.length
+    lo, hi = (-(1 << (n - 1)), (1 << (n - 1)) - 1) if sig.is_signed else (0, (1 << n) - 1)
+    half = abs(sig.scale) / 2
+    bit_lo, bit_hi = sorted((lo * sig.scale + sig.offset, hi * sig.scale + sig.offset))
+    return sig.minimum > bit_lo + half or sig.maximum < bit_hi - half
+
+
 class Receiver:
     """Decodes and supervises frames as AUTOSAR E2E profiles 1/2 do (hil.can.supervision).
 
@@ -405,7 +417,7 @@ class Receiver:
             ranges = tuple(  # half a resolution of slack: the raw extremes decode inexactly
                 (s.name, float(s.minimum) - s.scale / 2, float(s.maximum) + s.scale / 2)
                 for s in msg.signals
-                if s.minimum is not None and s.maximum is not None
+                if _narrower_than_bits(s)
             )
             st = _RxState(meta, MessageSupervisor(self.e2e, meta.cycle_s), MessageStats(), ranges)
             self.stats.messages[n] = st.stats

@@ -64,12 +64,12 @@ class FrameStatus(IntEnum):
     @property
     def is_ok(self) -> bool:
         """Counts as OK in the state machine's window (the frame's data is used)."""
-        return self in (FrameStatus.OK, FrameStatus.OK_SOME_LOST)
+        return self in _OK
 
     @property
     def is_error(self) -> bool:
         """Counts as an error in the state machine's window."""
-        return self not in (FrameStatus.OK, FrameStatus.OK_SOME_LOST, FrameStatus.REPEATED)
+        return self in _ERROR
 
 
 class E2EState(IntEnum):
@@ -156,14 +156,18 @@ class MessageSupervisor:
     pending_ok: bool = False
     #: periods since the last valid frame (0: this period had one)
     periods_since_valid: int = 0
-    window: deque[FrameStatus] = field(default_factory=deque)
+    window: deque[FrameStatus] = field(init=False)
     #: the status of the last completed period
     last_status: FrameStatus = FrameStatus.NO_NEW_DATA
+    #: OK and error statuses in the window (kept as statuses enter and leave it)
+    window_oks: int = 0
+    window_errors: int = 0
+    #: no valid frame for this long: timed out (timeout_cycles x the cycle time)
+    timeout_s: float = field(init=False)
 
-    @property
-    def timeout_s(self) -> float:
-        """No valid frame for this long: timed out (timeout_cycles x the cycle time)."""
-        return self.params.timeout_cycles * self.cycle_s
+    def __post_init__(self) -> None:
+        self.window = deque(maxlen=self.params.window_size)
+        self.timeout_s = self.params.timeout_cycles * self.cycle_s
 
     def _timed_out(self, now_s: float) -> bool:
         last = self.last_valid_s
@@ -185,9 +189,9 @@ class MessageSupervisor:
                 status = FrameStatus.REPEATED if counter == ref else FrameStatus.OK
             else:
                 status = check_counter(counter, ref, self.params.max_delta_counter)
-            if status != FrameStatus.REPEATED:
+            if status is not FrameStatus.REPEATED:
                 self.ref_counter = counter
-            if status.is_ok:
+            if status in _OK:
                 self.last_valid_s = now_s
                 self.pending_ok = True
                 if self.state == E2EState.NODATA:
@@ -202,7 +206,7 @@ class MessageSupervisor:
         if self.pending_ok:
             p = self.pending
             # a valid frame after a bad one in the same period: the data is good, some was lost
-            status = p if p is not None and p.is_ok else FrameStatus.OK_SOME_LOST
+            status = p if p is not None and p in _OK else FrameStatus.OK_SOME_LOST
             self.periods_since_valid = 0
         else:
             self.periods_since_valid += 1
@@ -217,11 +221,14 @@ class MessageSupervisor:
         if self.state == E2EState.NODATA:
             return status
         w = self.window
+        if len(w) == w.maxlen:  # the oldest status leaves the window
+            old = w[0]
+            self.window_oks -= old in _OK
+            self.window_errors -= old in _ERROR
         w.append(status)
-        while len(w) > self.params.window_size:
-            w.popleft()
-        oks = sum(1 for s in w if s.is_ok)
-        errs = sum(1 for s in w if s.is_error)
+        self.window_oks += status in _OK
+        self.window_errors += status in _ERROR
+        oks, errs = self.window_oks, self.window_errors
         p = self.params
         if self.state == E2EState.INIT:
             if errs <= p.max_error_state_init and oks >= p.min_ok_state_init:
@@ -244,6 +251,9 @@ class MessageSupervisor:
             and self.periods_since_valid <= self.params.hold_periods
         )
 
+
+_OK = frozenset({FrameStatus.OK, FrameStatus.OK_SOME_LOST})
+_ERROR = frozenset(set(FrameStatus) - _OK - {FrameStatus.REPEATED})
 
 _SEVERITY = {
     FrameStatus.OK: 0,
