@@ -399,9 +399,6 @@ class FaultyBus(can.BusABC):
         self._time_s = t_s
         self._release_tx()
 
-    def now_s(self) -> float:
-        return self._clock()
-
     # faults on one frame -----------------------------------------------------------------
     def _apply(self, states: list[_MessageFaultState], msg: can.Message, t: float,
                direction: str) -> tuple[can.Message | None, float]:  # fmt: skip
