@@ -44,3 +44,12 @@ def interp1(axis: np.ndarray, values: np.ndarray, x: float) -> float:
     """Linear interpolation of ``values(axis)`` at x, clamped at the ends."""
     i, f = segment(axis, x)
     return values[i] + f * (values[i + 1] - values[i])
+
+
+@numba.njit(cache=True)
+def interp1_pair(axis: np.ndarray, values_a: np.ndarray, values_b: np.ndarray,
+                 x: float) -> tuple[float, float]:  # fmt: skip
+    """``interp1`` of two tables on the same axis at x (one lookup of the segment)."""
+    i, f = segment(axis, x)
+    return (values_a[i] + f * (values_a[i + 1] - values_a[i]),
+            values_b[i] + f * (values_b[i + 1] - values_b[i]))  # fmt: skip

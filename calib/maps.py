@@ -92,6 +92,15 @@ def speed_limited(axis: np.ndarray, values: np.ndarray, taper_from_rpm: float,
     return t
 
 
+@numba.njit(cache=True)
+def speed_limited_pair(axis: np.ndarray, drive: np.ndarray, regen: np.ndarray,
+                       taper_from_rpm: float, max_speed_rpm: float,
+                       speed_rpm: float) -> tuple[float, float]:  # fmt: skip
+    """``speed_limited`` of the drive and the regen limit at once (one call per step)."""
+    return (speed_limited(axis, drive, taper_from_rpm, max_speed_rpm, speed_rpm),
+            speed_limited(axis, regen, taper_from_rpm, max_speed_rpm, speed_rpm))  # fmt: skip
+
+
 @dataclass(frozen=True)
 class TorqueEnvelope:
     """Speed-dependent torque limits of one motor (magnitudes, Nm) at speed (rpm).
@@ -128,6 +137,11 @@ class TorqueEnvelope:
         maximum speed)."""
         return speed_limited(self.speed_rpm, self.max_regen_nm, self.taper_from_rpm,
                              self.max_speed_rpm, speed_rpm)  # fmt: skip
+
+    def limits_nm(self, speed_rpm: float) -> tuple[float, float]:
+        """(drive, regen) limits at this speed: ``drive_limit_nm`` and ``regen_limit_nm``."""
+        return speed_limited_pair(self.speed_rpm, self.max_drive_nm, self.max_regen_nm,
+                                  self.taper_from_rpm, self.max_speed_rpm, speed_rpm)  # fmt: skip
 
     def drive_limits_nm(self, speed_rpm: np.ndarray) -> np.ndarray:
         """``drive_limit_nm`` over an array of speeds (the same compiled scalar function)."""

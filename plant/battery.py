@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calib.interp import interp1
+from calib.interp import interp1, interp1_pair
 
 
 @dataclass(frozen=True)
@@ -46,6 +46,7 @@ class Battery:
         self._soc = np.asarray(params.soc_points, float)
         self._ocv = np.asarray(params.cell_ocv_v, float) * params.cells_in_series
         self._r = np.asarray(params.pack_resistance_ohm, float)
+        self._coulomb_as = 3600.0 * params.capacity_ah  # pack charge, A s
 
     def ocv_v(self, soc: float) -> float:
         """Pack open-circuit voltage at this SOC."""
@@ -61,13 +62,12 @@ class Battery:
         Eq. 9-10 as one quadratic, R I^2 - U_oc I + P = 0; a demand beyond the pack's maximum
         power (U_oc^2 / 4R) is capped there rather than producing a complex current.
         """
-        u_oc = self.ocv_v(soc)
-        r = self.resistance_ohm(soc)
+        u_oc, r = interp1_pair(self._soc, self._ocv, self._r, soc)  # ocv_v, resistance_ohm
         disc = u_oc * u_oc - 4.0 * r * terminal_power_w
         if disc < 0.0:
             disc = 0.0
         current = (u_oc - math.sqrt(disc)) / (2.0 * r) if r > 0 else terminal_power_w / u_oc
-        new_soc = soc - current * dt_s / (3600.0 * self.params.capacity_ah)
+        new_soc = soc - current * dt_s / self._coulomb_as
         return BatteryStep(
             current_a=current,
             voltage_v=u_oc - current * r,

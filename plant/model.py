@@ -11,7 +11,7 @@ The plant links against no VCU: it publishes a ``NodeReport`` and takes any ``Vc
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal, Protocol
+from typing import Literal, NamedTuple, Protocol
 
 import numpy as np
 
@@ -97,9 +97,11 @@ class Sensed:
     speed_desired_kmh: float  # target at the end of the step
 
 
-@dataclass(slots=True)
-class StepRecord:
-    """Everything that happened in one step (powers are step means, W; torques Nm)."""
+class StepRecord(NamedTuple):
+    """Everything that happened in one step (powers are step means, W; torques Nm).
+
+    A named tuple: a run keeps one per step, and a trace is built from them as rows of floats
+    without reading them field by field."""
 
     time_s: float  # end of the step
     speed_desired_kmh: float
@@ -152,6 +154,11 @@ class Plant:
             self.em1 = params.motor
             self.em2 = params.motor
         self.n_max = self.em1.envelope.max_speed_rpm  # rpm, both motors: no torque from here
+        # Plain lists for the per-step reads (indexing a numpy array costs a scalar object).
+        self._vd_kmh: list[float] = self.speed_desired_kmh.tolist()
+        self._grade: list[float] = self.grade.tolist()
+        veh = params.vehicle
+        self._max_brake_n = params.brakes.max_brake_torque_nm / veh.wheel_radius_m
 
     # -- initial state -----------------------------------------------------------------------
     def initial_state(self, soc0: float) -> PlantState:
@@ -163,25 +170,23 @@ class Plant:
         """The driver robot acts on step k; MCUs, BMS and dyno report the state it sees."""
         p = self.p
         k = s.k
-        vd_now = float(self.speed_desired_kmh[k])
-        vd_next = float(self.speed_desired_kmh[min(k + 1, self.n_steps)])
+        vd_now = self._vd_kmh[k]
+        vd_next = self._vd_kmh[min(k + 1, self.n_steps)]
         n = p.vehicle.motor_speed_rpm(s.speed_mps)
-        t1_drive = self.em1.envelope.drive_limit_nm(n)
-        t1_regen = self.em1.envelope.regen_limit_nm(n)
+        t1_drive, t1_regen = self.em1.envelope.limits_nm(n)
         if self.em2 is self.em1:  # identical motors on one speed: same limits
             t2_drive, t2_regen, n2 = t1_drive, t1_regen, n
         elif self.em2 is not None:
-            t2_drive = self.em2.envelope.drive_limit_nm(n)
-            t2_regen = self.em2.envelope.regen_limit_nm(n)
+            t2_drive, t2_regen = self.em2.envelope.limits_nm(n)
             n2 = n
         else:
             t2_drive = t2_regen = n2 = 0.0
         veh = p.vehicle
-        grade = float(self.grade[k])
+        grade = self._grade[k]
         ff_force = veh.effective_mass_kg * (vd_next - vd_now) / KMH_PER_MPS / p.dt_s
         ff_force += veh.road_load_n(vd_now / KMH_PER_MPS, grade) if vd_now > 0 else 0.0
         max_tractive = veh.wheel_force_n(t1_drive + t2_drive)
-        max_brake = p.brakes.max_brake_torque_nm / veh.wheel_radius_m
+        max_brake = self._max_brake_n
         cmd, dstate = driver_step(
             p.driver,
             s.driver,
@@ -241,7 +246,7 @@ class Plant:
             hyd_r = max(cmd.hyd_brake_rear_nm, 0.0)
         tractive = veh.wheel_force_n(t1) + veh.wheel_force_n(t2)
         friction = (hyd_f + hyd_r) / veh.wheel_radius_m
-        grade = float(self.grade[s.k])
+        grade = self._grade[s.k]
         dyn = dynamics_step(veh, s.speed_mps, tractive, friction, grade, p.dt_s)
         if (t1 != 0.0 or t2 != 0.0) and veh.motor_speed_rpm(dyn.mean_speed_mps) >= self.n_max:
             # The MCUs' speed limiter: no torque at or above the maximum speed, whatever the

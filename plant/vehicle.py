@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 KMH_PER_MPS = 3.6
 
@@ -24,11 +24,18 @@ class VehicleParams:
     #: eta_t when regenerating: "loss" (a loss both ways, T i / (eta_t r)) or "eq3" (the
     #: paper's eq. 3 literally, T i eta_t / r in both directions: the reducer gains in regen)
     regen_transmission: str = "loss"
+    #: mass including rotating inertia (rotary mass coefficient x m), kg
+    effective_mass_kg: float = field(init=False, repr=False, compare=False)
+    _wheel_per_motor: float = field(init=False, repr=False, compare=False)  # i / r, 1/m
+    _roll_flat_n: float = field(init=False, repr=False, compare=False)  # rolling, no grade
 
-    @property
-    def effective_mass_kg(self) -> float:
-        """Mass including rotating inertia (rotary mass coefficient x m)."""
-        return self.rotary_mass_coefficient * self.mass_kg
+    def __post_init__(self) -> None:
+        # Derived once (the step functions use them every step); same formulas as before.
+        set_ = object.__setattr__
+        set_(self, "effective_mass_kg", self.rotary_mass_coefficient * self.mass_kg)
+        set_(self, "_wheel_per_motor", self.final_drive_ratio / self.wheel_radius_m)
+        set_(self, "_roll_flat_n",
+             self.mass_kg * self.gravity_mps2 * self.rolling_resistance * math.cos(0.0))  # fmt: skip
 
     def motor_speed_rpm(self, speed_mps: float) -> float:
         """Motor shaft speed for a vehicle speed (no slip, one-speed reducer)."""
@@ -36,17 +43,25 @@ class VehicleParams:
 
     def road_load_n(self, speed_mps: float, grade: float = 0.0) -> float:
         """Air drag (Cd A v^2 / 21.15, v in km/h), rolling and climbing resistance, in N."""
+        if grade == 0.0:  # flat road (most cycles): cos 0 = 1 and sin 0 = 0 exactly
+            climb = 0.0
+            if speed_mps <= 0.0:
+                return climb
+            roll = self._roll_flat_n
+        else:
+            theta = math.atan(grade)
+            climb = self.mass_kg * self.gravity_mps2 * math.sin(theta)
+            if speed_mps <= 0.0:
+                return climb
+            roll = self.mass_kg * self.gravity_mps2 * self.rolling_resistance * math.cos(theta)
         v_kmh = speed_mps * KMH_PER_MPS
-        theta = math.atan(grade)
         aero = self.drag_coefficient * self.frontal_area_m2 * v_kmh * v_kmh / 21.15
-        roll = self.mass_kg * self.gravity_mps2 * self.rolling_resistance * math.cos(theta)
-        climb = self.mass_kg * self.gravity_mps2 * math.sin(theta)
-        return aero + roll + climb if speed_mps > 0.0 else climb
+        return aero + roll + climb
 
     def wheel_force_n(self, motor_torque_nm: float) -> float:
         """Tractive force of one motor at the wheels: x eta_t when driving, / eta_t when
         regenerating (x eta_t with ``regen_transmission = "eq3"``)."""
-        g = self.final_drive_ratio / self.wheel_radius_m
+        g = self._wheel_per_motor
         if motor_torque_nm >= 0.0 or self.regen_transmission == "eq3":
             return motor_torque_nm * g * self.transmission_efficiency
         return motor_torque_nm * g / self.transmission_efficiency

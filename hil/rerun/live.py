@@ -24,7 +24,7 @@ import math
 import operator
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -63,7 +63,7 @@ def _plant_channels() -> list[tuple[str, str, float]]:
     """(StepRecord field, entity, scale) of every trace channel the plant owns (W -> kW)."""
     from plant.model import StepRecord
 
-    names = {f.name for f in fields(StepRecord)}
+    names = set(StepRecord._fields)
     out = []
     for ch in rl.CHANNELS:
         if ch.column in names:

@@ -219,7 +219,7 @@ def build_config(
                 veh_sec, "vehicle", f.name, *_veh_range(f.name)[:2], lo_open=_veh_range(f.name)[2]
             )
             for f in fields(VehicleParams)
-            if f.name != "regen_transmission"
+            if f.init and f.name != "regen_transmission"
         },
         regen_transmission=regen_tr,
     )

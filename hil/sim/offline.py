@@ -5,8 +5,10 @@ from __future__ import annotations
 import math
 import operator
 import time
+from array import array
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, fields, replace
+from itertools import chain
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +31,10 @@ TRACE_COLUMNS = (
     "hyd_brake_front_nm", "hyd_brake_rear_nm", "battery_power_kw", "battery_current_a",
     "battery_voltage_v", "soc", "vcu_compute_us",
 )  # fmt: skip
-_W_FIELDS = {f.name for f in fields(StepRecord) if f.name.endswith("_w")}
+_REC_NAMES = StepRecord._fields
+_W_FIELDS = {name for name in _REC_NAMES if name.endswith("_w")}
+_OUT_NAMES = ("mode", "alpha", "drive_torque_demand_nm", "brake_torque_demand_nm")
+_read_output = operator.attrgetter(*_OUT_NAMES)
 #: What the VCU acquires from the plant's nodes: the VcuInputs fields before the harness's own
 #: ``inputs_valid`` (the DBC signal names), read from the plant's report by name.
 _VCU_INPUT_NAMES = [f.name for f in fields(VcuInputs)]
@@ -120,17 +125,17 @@ def records_to_trace(
     records: Iterable[StepRecord], outputs: Iterable[VcuOutputs], compute_us: Iterable[float]
 ) -> pd.DataFrame:
     """Assemble the trace from per-step plant records and VCU outputs (powers in kW)."""
-    recs = list(records)
-    outs = list(outputs)
+    # StepRecords are tuples: their floats (and the bool) go into one buffer in a single pass
+    rec_rows = np.frombuffer(array("d", chain.from_iterable(records))).reshape(-1, len(_REC_NAMES))
+    out_rows = np.array([_read_output(o) for o in outputs], float).reshape(-1, len(_OUT_NAMES))
     cols: dict[str, Any] = {}
-    for f in fields(StepRecord):
-        vals = np.fromiter((getattr(r, f.name) for r in recs), float, len(recs))
-        if f.name in _W_FIELDS:
-            cols[f.name[:-2] + "_kw"] = vals / 1000.0
+    for name, vals in zip(_REC_NAMES, np.ascontiguousarray(rec_rows.T), strict=True):
+        if name in _W_FIELDS:
+            cols[name[:-2] + "_kw"] = vals / 1000.0
         else:
-            cols[f.name] = vals
-    for name in ("mode", "alpha", "drive_torque_demand_nm", "brake_torque_demand_nm"):
-        cols[name] = np.fromiter((getattr(o, name) for o in outs), float, len(outs))
+            cols[name] = vals
+    for name, vals in zip(_OUT_NAMES, np.ascontiguousarray(out_rows.T), strict=True):
+        cols[name] = vals
     cols["mode"] = cols["mode"].astype(np.int16)
     cols["brake_fallback"] = cols["brake_fallback"].astype(bool)
     cols["vcu_compute_us"] = np.asarray(list(compute_us), float)
