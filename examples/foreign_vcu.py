@@ -450,11 +450,14 @@ class ForeignVcu:
         self._sync_id = db.get_message_by_name(SYNC).frame_id
         self.steps = 0
         self.safe_steps = 0
+        self.startup_safe_answers = 0  # lock-step: step 0 answered in the safe state, not kept
         self.last_step = -1
         self._last_answer: tuple[int, dict[str, float]] | None = None
 
-    def _compute(self, stamp: int, now_s: float) -> dict[str, float]:
-        """Outputs of one task at ``now_s`` with the step stamps, by signal name."""
+    def _compute(self, stamp: int, now_s: float, *, startup: bool = False) -> dict[str, float]:
+        """Outputs of one task at ``now_s`` with the step stamps, by signal name. ``startup``
+        (lock-step, step 0 before any step): a safe-state answer is not counted as a step; the
+        plant does not take it and sends step 0 again (docs/can-contract.md, start-up)."""
         t0 = time.perf_counter_ns()
         self.rx.tick(now_s, INPUT_MESSAGES)  # one supervision period per task
         if all(self.rx.usable(n) for n in INPUT_MESSAGES):
@@ -464,8 +467,11 @@ class ForeignVcu:
             out = self.split(inp, self.cal)
         else:
             out = safe_state()
-        self.steps += 1
-        self.safe_steps += out["mode"] == SAFE_STATE
+        if startup and out["mode"] == SAFE_STATE:
+            self.startup_safe_answers += 1
+        else:
+            self.steps += 1
+            self.safe_steps += out["mode"] == SAFE_STATE
         echo = stamp % STEP_MODULO
         out.update(torque_cmd_step=echo, brake_cmd_step=echo, status_step=echo,
                    vcu_compute_us=(time.perf_counter_ns() - t0) / 1000.0)  # fmt: skip
@@ -520,7 +526,10 @@ class ForeignVcu:
                 values = self._last_answer[1]  # the plant re-sent step k: the same answer
             else:
                 step_time_s = k * self.period_s
-                values = self._compute(k, step_time_s)
+                values = self._compute(k, step_time_s, startup=k == 0 and not self.steps)
+                if not self.steps:  # step 0 in the safe state (we came up half-way through
+                    self._send(values)  # its frames): not kept, the plant sends it again
+                    continue
                 self._last_answer = (k, values)
             self._send(values)
             step_time_s = (k + 1) * self.period_s
@@ -560,7 +569,8 @@ class ForeignVcu:
             f"foreign_vcu: {self.steps} steps ({self.safe_steps} safe state), last step "
             f"{self.last_step}; rx accepted {c.accepted} ({c.some_lost} after a loss), crc "
             f"{c.crc_errors}, repeated {c.repeated}, wrong sequence {c.wrong_sequence}, wrong "
-            f"length {c.wrong_length}, out of range {c.out_of_range}"
+            f"length {c.wrong_length}, out of range {c.out_of_range}; start-up answers in the "
+            f"safe state {self.startup_safe_answers}"
         )
 
 

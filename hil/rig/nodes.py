@@ -185,6 +185,8 @@ class PlantNode:
         self.timing = Timing(self.dt)
         self.fallback_steps = 0
         self.late_commands = 0
+        #: start-up answers in the safe state the plant did not take (it re-sent step 0)
+        self.startup_safe_answers = 0
         self.k = 0
         self.outcome = "running"
 
@@ -274,20 +276,42 @@ class PlantNode:
             st.get("vcu_compute_us", math.nan),
         )
 
+    def _startup_safe(self, got: dict[str, dict[str, float]]) -> bool:
+        """Whether a start-up answer says the safe state (a valid VCU_Status, mode 15): the VCU
+        came up while step 0 was being sent and missed some of its inputs."""
+        status = got.get("VCU_Status")
+        return status is not None and int(status["mode"]) == Mode.SAFE_STATE
+
+    def _take_safe_startup(self, got: dict[str, dict[str, float]]) -> dict[str, dict]:
+        """The start-up timeout passed with the VCU answering step 0 only in the safe state:
+        step 0 takes that answer (it runs in the fallback) and the run goes on."""
+        log.warning("the VCU answered step 0 only in the safe state for %g s (%d answers); "
+                    "taking it", self.startup_timeout_s, self.startup_safe_answers)  # fmt: skip
+        self._last_vcu_rx = time.monotonic()
+        return got
+
     # lock-step --------------------------------------------------------------------------
     def _await_answer(self, k: int, values: dict[str, float], vtime: float) -> dict[str, dict]:
         """Collect the VCU's four frames for step k (valid ones with the right step echo).
 
         Returns what arrived valid; missing or invalid frames are simply absent. At k == 0 the
-        whole step is re-sent until the VCU answers (it may still be starting)."""
+        whole step is re-sent every 0.2 s until the VCU answers (it may still be starting), and
+        an answer in the safe state is not taken while the start-up timeout runs (a VCU that
+        came up half-way through the step's frames has them all on the next re-send)."""
         echo = k & 0xFFFF
         got: dict[str, dict[str, float]] = {}
         arrived: set[int] = set()
+        safe: dict[str, dict[str, float]] | None = None  # the last start-up safe answer
         clock = time.monotonic
         t_start = clock()
         resend_at = t_start + 0.2
         limit = self.startup_timeout_s if k == 0 else self.command_timeout_s
-        while len(arrived) < len(VCU_MESSAGES):
+        while True:
+            if len(arrived) == len(VCU_MESSAGES):
+                if not (k == 0 and self._startup_safe(got)):
+                    return got
+                self.startup_safe_answers += 1
+                safe, got, arrived = got, {}, set()  # wait for the answer to the next re-send
             if self.stop.is_set():
                 raise Stopped("stop requested")
             if self._swallowed_ids:
@@ -297,6 +321,8 @@ class PlantNode:
             now = clock()
             if now - t_start > limit:
                 if k == 0:
+                    if safe is not None:
+                        return self._take_safe_startup(safe)
                     raise PeerLost(f"no answer from the VCU within {limit:g} s of the first step")
                 self.late_commands += 1
                 if now - self._last_vcu_rx > self.peer_timeout_s:
@@ -320,15 +346,17 @@ class PlantNode:
                     continue  # a late frame of an earlier step
                 got[name] = dict(vals)
                 arrived.add(msg.arbitration_id)
-        return got
 
     def _await_vcu(self, values: dict[str, float]) -> dict[str, dict[str, float]]:
         """Real time, before step 0: send step 0's frames every period until the VCU answers
         with valid VCU_TorqueCmd, VCU_BrakeCmd and VCU_Status (a VCU boots at its own pace),
-        for at most ``startup_timeout_s``, as lock-step waits for its first answer. Returns
-        the VCU frames that arrived (step 0 applies them); raises PeerLost or Stopped."""
+        for at most ``startup_timeout_s``, as lock-step waits for its first answer; a task in
+        the safe state (VCU_Status mode 15: the VCU missed some of its inputs) is not taken
+        while that runs. Returns the VCU frames that arrived (step 0 applies them); raises
+        PeerLost or Stopped."""
         need = ("VCU_TorqueCmd", "VCU_BrakeCmd", "VCU_Status")
         got: dict[str, dict[str, float]] = {}
+        safe: dict[str, dict[str, float]] | None = None  # the last start-up safe answer
         clock = time.monotonic
         t_start = next_send = clock()
         while not all(n in got for n in need):
@@ -337,6 +365,8 @@ class PlantNode:
             self.liveness.check(self.stop)
             now = clock()
             if now - t_start > self.startup_timeout_s:
+                if safe is not None:
+                    return self._take_safe_startup(safe)
                 raise PeerLost(
                     f"no answer from the VCU within {self.startup_timeout_s:g} s of the first step"
                 )
@@ -349,6 +379,9 @@ class PlantNode:
             name = self.rx.feed(msg, clock())
             if name in VCU_MESSAGES:
                 got[name] = dict(self.rx.message_values(name))
+                if name == "VCU_Status" and self._startup_safe(got):
+                    self.startup_safe_answers += 1  # that task's frames are not the answer
+                    safe, got = got, {}
         self._last_vcu_rx = clock()
         return got
 
@@ -472,6 +505,7 @@ class PlantNode:
             "plant_fallback_steps": self.fallback_steps,
             "plant_held_steps": self.held_steps,
             "plant_late_commands": self.late_commands,
+            "plant_startup_safe_answers": self.startup_safe_answers,
             "plant_rx": self.rx.summary(),
             "plant_rx_errors": self.rx.stats.total_errors,
             "plant_e2e": {n: m.to_dict() for n, m in self.rx.stats.messages.items()},
@@ -532,6 +566,9 @@ class VcuNode:
         self.timing = Timing(self.dt)
         self.steps = 0
         self.safe_steps = 0
+        #: lock-step answers to step 0 in the safe state before the first real step (see
+        #: :meth:`_compute`)
+        self.startup_safe_answers = 0
         self.compute_us: list[float] = []
         self.outcome = "running"
         self._last: tuple[int, dict[str, float]] | None = None
@@ -574,9 +611,19 @@ class VcuNode:
                                         "status": view[1], "usable": view[2]})  # fmt: skip
             self._e2e_view[n] = view
 
-    def _compute(self, k: int, now: float) -> dict[str, float]:
+    def _compute(self, k: int, now: float, *, startup: bool = False) -> dict[str, float]:
+        """Step ``k``'s answer (signal values). ``startup`` (lock-step, step 0, no step done
+        yet): with inputs not all usable (this VCU came up half-way through the step's frames)
+        the answer is the safe state without stepping the application and is not a step: the
+        plant does not take it and re-sends step 0, which is then computed again."""
         self.faults.at((k + self._k_offset) * self.dt)
         inp = self._inputs(now)
+        if startup and not inp.inputs_valid:
+            self.startup_safe_answers += 1
+            v = {f: getattr(VcuOutputs.safe_state(), f) for f in VcuOutputs.__dataclass_fields__}
+            v.update(torque_cmd_step=k & 0xFFFF, brake_cmd_step=k & 0xFFFF,
+                     status_step=k & 0xFFFF, vcu_compute_us=0.0)  # fmt: skip
+            return v
         t0 = time.perf_counter_ns()
         out = self.vcu.step(inp)
         us = (time.perf_counter_ns() - t0) / 1000.0
@@ -639,7 +686,10 @@ class VcuNode:
                         values = self._last[1]  # the plant re-sent this step: same answer
                     else:
                         vtime = k * self.dt
-                        values = self._compute(k, vtime)
+                        values = self._compute(k, vtime, startup=k == 0 and not self.steps)
+                        if not self.steps:  # a start-up safe answer: step 0 comes again
+                            self._answer(k, values)
+                            continue
                         self._last = (k, values)
                     self._answer(k, values)
                     vtime = (k + 1) * self.dt  # frames that follow belong to the next step
@@ -711,6 +761,7 @@ class VcuNode:
         r: dict[str, Any] = {
             "vcu_steps": self.steps,
             "vcu_safe_state_steps": self.safe_steps,
+            "vcu_startup_safe_answers": self.startup_safe_answers,
             "vcu_held_steps": self.held_steps,
             "vcu_step_median_us": float(np.median(c)),
             "vcu_step_p99_us": float(np.percentile(c, 99)),
