@@ -29,9 +29,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def run_with_reference(cfg, *, progress: bool = True, compare: bool = True) -> SimResult:
-    """The run, plus the single-motor run of the same cycle for the saving figure."""
-    result = simulate(cfg, progress=progress)
+def run_with_reference(cfg, *, progress: bool = True, compare: bool = True,
+                       trace_path: Path | None = None) -> SimResult:  # fmt: skip
+    """The run, plus the single-motor run of the same cycle for the saving figure. With
+    ``trace_path`` the trace is written there (a long run streams it, memory bounded)."""
+    result = simulate(cfg, progress=progress, trace_path=trace_path)
     if compare:
         add_single_reference(cfg, result.summary)
     return result
@@ -39,16 +41,19 @@ def run_with_reference(cfg, *, progress: bool = True, compare: bool = True) -> S
 
 def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
-    result = run_with_reference(cfg, progress=not args.quiet and sys.stderr.isatty(),
-                                compare=not args.no_compare)  # fmt: skip
-    s = result.summary
-    out = Path(args.out) if args.out else run_dir("recordings", "sim", s["cycle"], s["strategy"])
-    out.mkdir(parents=True, exist_ok=True)
+    strategy = cfg.strategy.name if cfg.plant.powertrain == "dual" else "single"
+    out = Path(args.out) if args.out else run_dir("recordings", "sim", cfg.cycle().name, strategy)
     trace_path = out / f"trace.{args.trace_format}"
-    if args.trace_format == "parquet":
-        result.trace.to_parquet(trace_path, index=False)
-    else:
-        result.trace.to_csv(trace_path, index=False)
+    # Parquet: simulate() writes the trace, streaming it on long runs (cycle.repeat); CSV is
+    # written here from the trace held in memory
+    parquet = args.trace_format == "parquet"
+    result = run_with_reference(cfg, progress=not args.quiet and sys.stderr.isatty(),
+                                compare=not args.no_compare,
+                                trace_path=trace_path if parquet else None)  # fmt: skip
+    s = result.summary
+    out.mkdir(parents=True, exist_ok=True)
+    if not parquet:
+        result.load_trace().to_csv(trace_path, index=False)
     write_json(out / "summary.json", {**s, "config": cfg.source})
     opts = getattr(args, "rerun", None)
     if opts is not None and opts.enabled:
@@ -56,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
 
         opts = resolve_save(opts, out / "run.rrd")
         rec = open_recording("hil", getattr(args, "rerun_recording_id", None), opts, batch=True)
-        log_trace(rec, result.trace)
+        log_trace(rec, result.load_trace())
         close_recording(rec)
     print(f"hil sim: {s['cycle']} / {s['strategy']} / {s['powertrain']}"
           f"{'' if s['regen'] else ' / no regen'}")  # fmt: skip

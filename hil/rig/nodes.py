@@ -13,8 +13,10 @@ import logging
 import math
 import threading
 import time
+from array import array
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import can
@@ -24,7 +26,16 @@ from hil.can.bus import CLOCKS
 from hil.can.codec import Encoder, Receiver, fill_dataclass, load_dbc
 from hil.can.faults import FaultSet, FaultSpec
 from hil.sim.config import RunConfig
-from hil.sim.offline import build_plant, build_vcu, records_to_trace, summarize
+from hil.sim.offline import (
+    STREAM_STEPS,
+    TRACE_CHUNK_STEPS,
+    TraceSummary,
+    TraceWriter,
+    build_plant,
+    build_vcu,
+    records_to_trace,
+    summarize,
+)
 from plant.model import NodeReport, StepRecord
 from vcu_sim.interface import Mode, VcuInputs, VcuOutputs
 from vcu_sim.strategies import warm_up
@@ -76,14 +87,20 @@ class Liveness:
             raise Killed("killed by a process fault")
 
 
+def _floats() -> array:
+    """A growable buffer of floats, 8 bytes each (a list of floats costs 32): per-step
+    figures of soak runs."""
+    return array("d")
+
+
 @dataclass
 class Timing:
     """Start times of a periodic task, against its deadlines (seconds of a monotonic clock)."""
 
     period_s: float
-    lateness_s: list[float] = field(default_factory=list)
-    starts_s: list[float] = field(default_factory=list)
-    busy_s: list[float] = field(default_factory=list)
+    lateness_s: array = field(default_factory=_floats)
+    starts_s: array = field(default_factory=_floats)
+    busy_s: array = field(default_factory=_floats)
 
     def summary(self, prefix: str) -> dict[str, float]:
         """Period jitter (median, p99, max of |period - nominal|), lateness and misses."""
@@ -92,8 +109,8 @@ class Timing:
         periods = np.diff(self.starts_s)
         jit = np.abs(periods - self.period_s) * 1e6
         n = min(len(self.lateness_s), len(self.busy_s))
-        late = np.asarray(self.lateness_s[:n]) * 1e6
-        busy = np.asarray(self.busy_s[:n])
+        late = np.asarray(self.lateness_s[:n], dtype=float) * 1e6
+        busy = np.asarray(self.busy_s[:n], dtype=float)
         return {
             f"{prefix}_period_jitter_median_us": float(np.median(jit)),
             f"{prefix}_period_jitter_p99_us": float(np.percentile(jit, 99)),
@@ -123,7 +140,12 @@ def _sleep_until(t: float, clock: Callable[[], float], stop: threading.Event) ->
 
 
 class PlantNode:
-    """The vehicle on the dyno with its controllers, playing the configured cycle on a bus."""
+    """The vehicle on the dyno with its controllers, playing the configured cycle on a bus.
+
+    ``trace_path``: the trace is also written there (Parquet), as :func:`simulate` does: a run
+    of more than ``stream_steps`` steps streams it, ``chunk_steps`` steps per row group (the
+    offline path's :class:`TraceWriter` and :class:`TraceSummary`), so memory stays bounded
+    however long the run, and :meth:`run` returns the trace as None."""
 
     side = "plant"
 
@@ -145,6 +167,9 @@ class PlantNode:
         on_time: Callable[[float], None] | None = None,
         liveness: Liveness | None = None,
         rx_seen: Callable[[can.Message], None] | None = None,
+        trace_path: str | Path | None = None,
+        stream_steps: int = STREAM_STEPS,
+        chunk_steps: int = TRACE_CHUNK_STEPS,
     ) -> None:
         if clock not in CLOCKS:
             raise ValueError(f"clock {clock!r}: expected one of {', '.join(CLOCKS)}")
@@ -174,6 +199,13 @@ class PlantNode:
         self.n_steps = (
             self.plant.n_steps if max_steps is None else min(max_steps, self.plant.n_steps)
         )
+        self.trace_path = None if trace_path is None else Path(trace_path)
+        stream = self.trace_path is not None and self.n_steps > stream_steps
+        #: streamed runs: the trace's writer and its summary folded in part by part
+        self._writer = TraceWriter(self.trace_path) if stream else None
+        self._totals = TraceSummary(cfg) if stream else None
+        self._chunk_steps = max(1, chunk_steps)
+        self._flushed = 0  # steps already written (streamed runs)
         self.command_timeout_s = command_timeout_s
         self.startup_timeout_s = startup_timeout_s
         self.peer_timeout_s = peer_timeout_s
@@ -442,6 +474,8 @@ class PlantNode:
                 last = rec
                 if self.on_step is not None:
                     self.on_step(k, rec, out)
+                if self._writer is not None and len(recs) >= self._chunk_steps:
+                    self._flush()
             self.outcome = "completed"
         finally:
             if not self.liveness.killed.is_set():  # a killed process sends nothing more
@@ -451,25 +485,61 @@ class PlantNode:
 
     def result(self, wall_s: float) -> tuple[Any, dict[str, Any]]:
         """(trace, summary) of the steps played so far: the whole run, or the part before a
-        run ended early (PeerLost). Raises ValueError if no step was played."""
+        run ended early (PeerLost); with ``trace_path`` the trace is written there too, and a
+        streamed run's trace is None (read it from ``trace_path``). Raises ValueError if no
+        step was played."""
         recs, outs, comp = self._played
+        if self._writer is not None and self._totals is not None:
+            if recs:
+                self._flush()
+            if not self._flushed:
+                raise ValueError("no step was played")
+            self._writer.close()
+            cycle = self.cfg.cycle()
+            summary = self._totals.summary(cycle, self.cfg.strategy.name, wall_s)
+            summary.update(self.report(wall_s, self._flushed))
+            return None, summary
         if not recs:
             raise ValueError("no step was played")
         trace = records_to_trace(recs, outs, comp)
         self._fault_columns(trace)
         summary = summarize(trace, self.cfg, self.cfg.cycle(), self.cfg.strategy.name, wall_s)
         summary.update(self.report(wall_s, len(recs)))
+        if self.trace_path is not None:
+            self.trace_path.parent.mkdir(parents=True, exist_ok=True)
+            trace.to_parquet(self.trace_path, index=False)
         return trace, summary
 
-    def _fault_columns(self, trace: Any) -> None:
-        """The reaction per step: fallback, E2E state of each VCU message, active faults."""
+    @property
+    def streaming(self) -> bool:
+        """Whether this run streams its trace to ``trace_path`` (see the class)."""
+        return self._writer is not None
+
+    def _flush(self) -> None:
+        """Streamed runs: the steps held so far go to the trace file as one row group and
+        into the summary's totals; their per-step lists are emptied (in place: the live
+        rerun logger holds them)."""
+        recs, outs, comp = self._played
+        assert self._writer is not None and self._totals is not None
+        part = records_to_trace(recs, outs, comp)
+        self._fault_columns(part, first=self._flushed)
+        self._writer.write(part)
+        self._totals.add(part)
+        self._flushed += len(part)
+        for per_step in (recs, outs, comp, self.fallback, *self.e2e_states.values(),
+                         *self.e2e_status.values()):  # fmt: skip
+            del per_step[:]
+
+    def _fault_columns(self, trace: Any, first: int = 0) -> None:
+        """The reaction per step: fallback, E2E state of each VCU message, active faults (of
+        the steps from ``first`` on)."""
         n = len(trace)
         trace["fallback"] = np.asarray(self.fallback[:n], dtype=bool)
         for name, states in self.e2e_states.items():
             trace[f"e2e_{name}"] = np.asarray(states[:n], dtype=np.int8)
             trace[f"e2e_status_{name}"] = np.asarray(self.e2e_status[name][:n], dtype=np.int8)
         # the faults' clock is the step's start k x dt (time_s is its end)
-        trace["fault"] = self.faults.active_column(np.arange(n) * self.dt)
+        trace["fault"] = self.faults.active_column(np.arange(first, first + n) * self.dt)
 
     def _drain(self, now: float) -> dict[str, dict[str, float]]:
         """Read what is queued; the VCU messages that arrived valid, by name."""
@@ -569,7 +639,7 @@ class VcuNode:
         #: lock-step answers to step 0 in the safe state before the first real step (see
         #: :meth:`_compute`)
         self.startup_safe_answers = 0
-        self.compute_us: list[float] = []
+        self.compute_us = _floats()
         self.outcome = "running"
         self._last: tuple[int, dict[str, float]] | None = None
         #: real time: the plant's step minus this node's own (from the last DYNO_Sync), so that
@@ -757,7 +827,7 @@ class VcuNode:
 
     def report(self, wall_s: float) -> dict[str, Any]:
         """HIL figures of the VCU side."""
-        c = np.asarray(self.compute_us) if self.compute_us else np.zeros(1)
+        c = np.asarray(self.compute_us, dtype=float) if self.compute_us else np.zeros(1)
         r: dict[str, Any] = {
             "vcu_steps": self.steps,
             "vcu_safe_state_steps": self.safe_steps,

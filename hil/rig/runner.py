@@ -182,10 +182,12 @@ def _run_info(cfg: RunConfig, out: Path, clock: str, bus: BusSpec, rec: Recorder
     )
 
 
-def save_plant_result(out: Path, trace: pd.DataFrame, summary: dict[str, Any]) -> None:
-    """trace.parquet and summary.json of a plant run."""
+def save_plant_result(out: Path, trace: pd.DataFrame | None, summary: dict[str, Any]) -> None:
+    """trace.parquet (unless None: the plant node wrote it, streamed or not) and summary.json
+    of a plant run."""
     out.mkdir(parents=True, exist_ok=True)
-    trace.to_parquet(out / "trace.parquet", index=False)
+    if trace is not None:
+        trace.to_parquet(out / "trace.parquet", index=False)
     write_json(out / "summary.json", summary)
 
 
@@ -217,12 +219,15 @@ def run_plant(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path, *, recor
             if record and any(f.message in VCU_MESSAGES for f in faults):
                 seen = Recorder(out, "log", name="plant-rx")
                 info.options["plant_rx_log"] = seen.path.name
+            # the node writes trace.parquet itself: a long run (cycle.repeat) streams it there
+            # in row groups, with memory bounded (as the offline path does)
             node = PlantNode(cfg, bus, clock=clock, stop=stop, on_sent=None, faults=faults,
-                             on_time=process, rx_seen=seen, **kw)  # fmt: skip
+                             on_time=process, rx_seen=seen, trace_path=out / "trace.parquet",
+                             **kw)  # fmt: skip
             live = attach(node, rerun)
             try:
                 try:
-                    trace, summary = node.run()
+                    _, summary = node.run()  # the trace is in out/trace.parquet
                 finally:
                     if process is not None:
                         process.close()
@@ -233,7 +238,7 @@ def run_plant(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path, *, recor
                     summary.update(live.close())
                 if process is not None:
                     summary["process_faults"] = process.fired
-                save_plant_result(out, trace, summary)
+                save_plant_result(out, None, summary)
                 info.status, info.summary = "completed", summary
             except PeerLost as exc:
                 code, info.status, info.reason = EXIT_PEER_LOST, "interrupted", f"peer died: {exc}"
@@ -242,6 +247,8 @@ def run_plant(cfg: RunConfig, bus_spec: BusSpec, clock: str, out: Path, *, recor
             except Stopped:
                 code, info.status, info.reason = EXIT_INTERRUPTED, "interrupted", "stopped"
                 print(f"plant: stopped at step {node.k}", file=sys.stderr)
+                if node.streaming:  # a long run keeps the steps it streamed (a valid file)
+                    summary = _save_partial(out, node, "stopped", process)
             except Killed:
                 code, info.status = EXIT_INTERRUPTED, "interrupted"
                 info.reason = f"killed by a process fault at step {node.k}"
@@ -258,13 +265,13 @@ def _save_partial(out: Path, node: PlantNode, reason: str,
     """trace.parquet and summary.json of the steps a plant played before its run ended early
     (the summary says ``interrupted`` and why); {} if no step was played."""
     try:
-        trace, summary = node.result(getattr(node, "wall_s", math.nan))
+        _, summary = node.result(getattr(node, "wall_s", math.nan))  # writes trace.parquet
     except ValueError:
         return {}
     summary.update(outcome="interrupted", interrupted=reason)
     if process is not None:
         summary["process_faults"] = process.fired
-    save_plant_result(out, trace, summary)
+    save_plant_result(out, None, summary)
     return summary
 
 

@@ -441,10 +441,20 @@ def _summary_dict(cfg: RunConfig, cycle: Cycle, strategy: str, wall_s: float,
 
 
 def add_single_reference(cfg: RunConfig, summary: dict[str, Any]) -> None:
-    """Add the single-motor powertrain's consumption (offline) and the saving against it."""
+    """Add the single-motor powertrain's consumption (offline) and the saving against it. A
+    run long enough to stream (cycle.repeat) streams its trace to a temporary file, so that
+    memory stays bounded here too."""
     if cfg.plant.powertrain != "dual" or "consumption_kwh_per_100km" not in summary:
         return
-    c_ref = simulate(single_config(cfg)).summary["consumption_kwh_per_100km"]
+    single = single_config(cfg)
+    if round(single.cycle().duration_s / single.dt_s) > STREAM_STEPS:
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="hil-single-") as tmp:
+            ref = simulate(single, trace_path=Path(tmp) / "single.parquet").summary
+    else:
+        ref = simulate(single).summary
+    c_ref = ref["consumption_kwh_per_100km"]
     summary["single_consumption_kwh_per_100km"] = c_ref
     summary["saving_vs_single_pct"] = (c_ref - summary["consumption_kwh_per_100km"]) / c_ref * 100.0
 
