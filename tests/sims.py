@@ -8,7 +8,7 @@ from hil.sim.config import RunConfig, load_config
 from hil.sim.offline import SimResult, simulate, single_config, with_strategy
 
 CYCLES = ("nedc", "wltc")
-DUAL_STRATEGIES = ("even", "rule", "pso", "anlpso", "optimal", "table")
+DUAL_STRATEGIES = ("even", "rule", "pso", "anlpso", "anlpso_bounds", "optimal", "table")
 
 
 @cache

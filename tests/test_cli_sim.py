@@ -46,6 +46,10 @@ def test_sim_writes_trace_and_summary(tmp_path) -> None:
         (["--step", "0"], "step_s = 0: expected > 0"),
         (["--set", "motor.efficiency_map=/nonexistent.csv"], "/nonexistent.csv not found"),
         (["--set", "vehicle.wings=2"], "unknown config key 'vehicle.wings'"),
+        (
+            ["--set", "strategy.anlpso.seed_bounds=false"],
+            "removed config key 'strategy.anlpso.seed_bounds': use strategy.name = \"anlpso_bounds\"",
+        ),
         (["--config", "/nonexistent.toml"], "config file /nonexistent.toml not found"),
     ],
 )
@@ -55,6 +59,22 @@ def test_bad_input_is_one_line(args: list[str], needle: str) -> None:
     assert "Traceback" not in r.stderr
     lines = [x for x in r.stderr.splitlines() if x.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], r.stderr
+
+
+def test_a_vehicle_toml_with_the_removed_seed_bounds_key_is_one_line(tmp_path) -> None:
+    """The range-end candidates are the strategy anlpso_bounds now, not a key of [strategy.anlpso]."""
+    from hil.sim.data_io import DATA_DIR
+
+    text = (DATA_DIR / "vehicles" / "paper_dual_ev.toml").read_text()
+    old = tmp_path / "old.toml"
+    section = "\n[strategy.anlpso]"
+    old.write_text(text.replace(section, f"{section}\nseed_bounds = true", 1))
+    r = hil("sim", "--no-compare", "--out", "/tmp/hil-never-written", "--config", str(old))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    lines = [x for x in r.stderr.splitlines() if x.strip()]
+    assert lines == ["error: removed config key 'strategy.anlpso.seed_bounds': use strategy.name = "
+                     "\"anlpso_bounds\" for the range-end candidates (\"anlpso\" is the paper's "
+                     "algorithm)"]  # fmt: skip
 
 
 def test_malformed_map_file(tmp_path) -> None:

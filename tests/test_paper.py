@@ -28,6 +28,12 @@ def test_paper_command_writes_report(tmp_path) -> None:
     t5 = pd.read_csv(tmp_path / "table5.csv")
     nedc = t5[t5.cycle == "nedc"].set_index("row")
     assert nedc.loc["anlpso", "paper_consumption_kwh_per_100km"] == 17.88
+    assert pd.isna(nedc.loc["anlpso_bounds", "paper_consumption_kwh_per_100km"])
+    # the paper's ANLPSO within 0.24 % of the optimum's cycle motor loss, ours within 0.001 %
+    loss = nedc["motor_loss_kwh"]
+    assert loss["anlpso"] / loss["optimal"] - 1 == pytest.approx(0.00244, abs=0.0001)
+    assert 0 <= loss["anlpso_bounds"] / loss["optimal"] - 1 < 1e-5
+    assert "dual, ANLPSO + range ends (ours)" in md
     assert (
         nedc.loc["single", "consumption_kwh_per_100km"]
         > nedc.loc["even", "consumption_kwh_per_100km"]
@@ -37,12 +43,16 @@ def test_paper_command_writes_report(tmp_path) -> None:
 
 
 def test_figure17_hard_point_separates_the_algorithms() -> None:
-    # A bimodal point of our map (single motor vs an interior split): ANLPSO with range-end
-    # candidates always finds the single-motor optimum, the paper-exact variants often do not.
+    # A bimodal point of our map (single motor vs an interior split): our ANLPSO with range-end
+    # candidates (anlpso_bounds) always finds the single-motor optimum, the paper's ANLPSO and
+    # standard PSO reach it in 28 of 40 seeds (measured).
     f = figure17(base_config("nedc"), seeds=40, torque_nm=66.54, speed_rpm=4292.0)
     assert f["alpha_opt"] == pytest.approx(0.0, abs=1e-6)
-    assert f["anlpso"]["reach_share"] == 1.0
-    assert f["pso"]["reach_share"] < 0.95 and f["anlpso-paper"]["reach_share"] < 0.95
+    assert f["anlpso_bounds"]["reach_share"] == 1.0
+    assert f["anlpso_bounds"]["final_gap_pct_mean"] == pytest.approx(0.0, abs=1e-9)
+    for name in ("anlpso", "pso"):
+        assert f[name]["reach_share"] == pytest.approx(0.7)
+        assert f[name]["final_gap_pct_mean"] == pytest.approx(0.199, abs=0.001)
 
 
 def test_t_switch_calibration_finds_a_minimum() -> None:

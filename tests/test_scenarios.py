@@ -212,7 +212,7 @@ def test_every_shipped_scenario_loads():
     scs = load_scenarios([LIBRARY])
     names = {s.name for s in scs}
     paper = {f"paper_{c}_{s}" for c in ("nedc", "wltc")
-             for s in ("single", "even", "rule", "anlpso", "optimal")}  # fmt: skip
+             for s in ("single", "even", "rule", "anlpso", "anlpso_bounds", "optimal")}  # fmt: skip
     assert paper <= names
     assert {"paper_even_noregen", "edge_soc_high_no_regen", "edge_soc_low",
             "edge_wltc_torque_limited"} <= names  # fmt: skip
@@ -227,8 +227,10 @@ def test_every_shipped_scenario_loads():
 
 
 def _readme_table5() -> dict[tuple[str, str], tuple[float, float | None]]:
+    # the first matching prefix wins: "dual, ANLPSO + range ends" before "dual, ANLPSO"
     rows = {"single motor": "single", "dual, even": "even", "dual, rule": "rule",
-            "dual, ANLPSO": "anlpso", "dual, optimal": "optimal"}  # fmt: skip
+            "dual, ANLPSO + range ends": "anlpso_bounds", "dual, ANLPSO": "anlpso",
+            "dual, optimal": "optimal"}  # fmt: skip
     out = {}
     for line in (ROOT / "README.md").read_text().splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
@@ -242,7 +244,7 @@ def _readme_table5() -> dict[tuple[str, str], tuple[float, float | None]]:
 
 def test_paper_scenarios_carry_the_readme_table5_numbers():
     table = _readme_table5()
-    assert len(table) == 10
+    assert len(table) == 12
     for (cycle, strategy), (cons, loss) in table.items():
         sc = load_scenario(LIBRARY / f"paper_{cycle}_{strategy}.toml")
         texts = [c.text for c in sc.criteria]

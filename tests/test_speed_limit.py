@@ -175,14 +175,17 @@ def test_capped_runs_are_not_speed_limited(cycle: str) -> None:
     assert s["tracking_error_max_kmh"] < 1e-9
 
 
-@pytest.mark.parametrize(
-    ("cycle", "table5"),
-    [
-        ("nedc", {"single": 21.50, "even": 19.24, "rule": 18.92, "anlpso": 18.80}),
-        ("wltc", {"single": 24.72, "even": 22.01, "rule": 21.58, "anlpso": 21.54}),
-    ],
-)
-def test_capped_table5_does_not_move(cycle: str, table5: dict[str, float]) -> None:
-    for strategy, kwh in table5.items():
+#: README Table 5, kWh/100 km (anlpso: the paper's ANLPSO, anlpso_bounds: ours).
+TABLE5 = {
+    "nedc": {"single": 21.50, "even": 19.24, "rule": 18.92, "anlpso": 18.81,
+             "anlpso_bounds": 18.80},
+    "wltc": {"single": 24.72, "even": 22.01, "rule": 21.58, "anlpso": 21.54,
+             "anlpso_bounds": 21.54},
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("cycle", ["nedc", "wltc"])
+def test_capped_table5_does_not_move(cycle: str) -> None:
+    for strategy, kwh in TABLE5[cycle].items():
         c = run(cycle, strategy).summary["consumption_kwh_per_100km"]
         assert round(c, 2) == kwh, strategy

@@ -72,6 +72,14 @@ def test_grid_list_random_expansion_and_stable_seeds() -> None:
     assert len(kp) == 3 and all(0.1 <= v <= 0.2 for v in kp)
     with pytest.raises(HilError, match="unknown section"):
         spec_from_dict({"grid": {"cycle": ["nedc"]}, "typo": {}})
+    # a row name that is no strategy fails when expanded, naming the rows (the retired
+    # "anlpso-paper" is today's "anlpso"; our variant is "anlpso_bounds")
+    both = expand(spec_from_dict({"grid": {"strategy": ["anlpso", "anlpso_bounds"]}}))
+    assert [c.overrides["strategy.name"] for c in both] == ["anlpso", "anlpso_bounds"]
+    with pytest.raises(HilError, match=r"unknown strategy \(Table 5 row\) 'anlpso-paper': "
+                       r"expected one of even, rule, pso, anlpso, anlpso_bounds, optimal, "
+                       r"table, single$"):  # fmt: skip
+        expand(spec_from_dict({"grid": {"strategy": ["anlpso-paper"]}}))
 
 
 def test_cli_shorthand_one_axis() -> None:

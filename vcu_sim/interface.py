@@ -10,8 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import IntEnum
 
-#: Names of the torque split strategies of the lower layer (``vcu_sim.strategies``).
-STRATEGIES = ("even", "rule", "pso", "anlpso", "optimal", "table")
+#: Names of the torque split strategies of the lower layer (``vcu_sim.strategies``): ``anlpso`` is
+#: the paper's algorithm, ``anlpso_bounds`` ours (the same swarm plus the range ends as candidates).
+STRATEGIES = ("even", "rule", "pso", "anlpso", "anlpso_bounds", "optimal", "table")
 
 
 class Mode(IntEnum):

@@ -88,7 +88,7 @@ def exhaustive(sa, ta, tab, n1, n2, td, lo, hi, step):  # pragma: no cover - com
 
 
 @numba.njit(cache=True)
-def swarm(sa, ta, tab, n1, n2, td, lo, hi, adaptive, seed_bounds, coef, size, maxgen, rand,
+def swarm(sa, ta, tab, n1, n2, td, lo, hi, adaptive, range_ends, coef, size, maxgen, rand,
           hist_gbest, hist_fit):  # fmt: skip  # pragma: no cover - compiled
     """Particle swarm over alpha in [lo, hi]; ``adaptive`` selects ANLPSO, else standard PSO.
 
@@ -98,7 +98,9 @@ def swarm(sa, ta, tab, n1, n2, td, lo, hi, adaptive, seed_bounds, coef, size, ma
     constant c1 = ``c1_min``, c2 = ``c_sum - c1_min``. Velocities are clamped to
     [v_min, v_max] and positions to [lo, hi]. ``coef`` is (w_max, w_min, c1_min, c1_max, c_sum,
     v_min, v_max); ``rand`` holds 2 size + 2 maxgen size uniforms in [0, 1): initial positions,
-    initial velocities, then r1 and r2 per iteration. Writes gBest and its fitness per iteration.
+    initial velocities, then r1 and r2 per iteration. ``range_ends`` (strategy ``anlpso_bounds``,
+    ours) also offers alpha = lo and hi once as gBest candidates. Writes gBest and its fitness
+    per iteration.
     """
     w_max, w_min, c1_min, c1_max, c_sum, v_min, v_max = (
         coef[0], coef[1], coef[2], coef[3], coef[4], coef[5], coef[6])  # fmt: skip
@@ -127,7 +129,7 @@ def swarm(sa, ta, tab, n1, n2, td, lo, hi, adaptive, seed_bounds, coef, size, ma
             g = i
     gbest = pbest[g]
     gbest_f = pbest_f[g]
-    if seed_bounds:
+    if range_ends:
         # The ends of the range are the single-motor and the limit split: candidates for gBest.
         for a in (lo, hi):
             f = fitness_rows(ta, row1, row2, n1, n2, td, a)

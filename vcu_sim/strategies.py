@@ -31,7 +31,6 @@ class SwarmParams:
     c_sum: float = 3.0
     v_min: float = -0.25
     v_max: float = 0.25
-    seed_bounds: bool = True  # our addition: alpha = lo and hi offered as gBest candidates
 
 
 @dataclass(frozen=True)
@@ -140,27 +139,34 @@ class Optimal(SplitStrategy):
 
 
 class Swarm(SplitStrategy):
-    """ANLPSO (paper eq. 16-21, Table 4) or, with ``adaptive=False``, standard PSO."""
+    """ANLPSO (paper eq. 16-21, Table 4) or, with ``adaptive=False``, standard PSO.
+
+    ``bounds=True`` (strategy ``anlpso_bounds``, our addition, not the paper's) also offers both
+    ends of the feasible range (alpha = lo, hi) once as gBest candidates: on a bimodal objective
+    (single motor against an interior optimum) the paper's swarm can settle on the worse mode.
+    """
 
     name = "anlpso"
 
-    def __init__(self, emap, params, adaptive: bool = True):
+    def __init__(self, emap, params, adaptive: bool = True, bounds: bool = False):
         super().__init__(emap, params)
+        if bounds and not adaptive:
+            raise ValueError("range-end candidates are an ANLPSO variant: bounds needs adaptive")
         self.adaptive = adaptive
-        self.name = "anlpso" if adaptive else "pso"
+        self.name = ("anlpso_bounds" if bounds else "anlpso") if adaptive else "pso"
         self.rng = np.random.default_rng(params.seed)
         if adaptive:
             s = params.anlpso
             self._size, self._gen = s.sizepop, s.maxgen
             coef = (s.inertia_max, s.inertia_min, s.c1_min, s.c1_max, s.c_sum, s.v_min, s.v_max)
-            self._seed_bounds = s.seed_bounds
+            self._range_ends = bounds
             self.alpha_max = s.alpha_max
             self._alpha_min = s.alpha_min
         else:
             s = params.pso
             self._size, self._gen = s.sizepop, s.maxgen
             coef = (s.inertia, s.inertia, s.c1, s.c1, s.c1 + s.c2, s.v_min, s.v_max)
-            self._seed_bounds = False
+            self._range_ends = False
             self._alpha_min = 0.0
         self._coef = np.array(coef, float)
         self._n_rand = 2 * self._size + 2 * self._gen * self._size
@@ -186,7 +192,7 @@ class Swarm(SplitStrategy):
             rand = self.rng.random(self._n_rand)
         hg = np.empty(gen) if history else self._no_hist
         hf = np.empty(gen) if history else self._no_hist
-        a, f = k.swarm(*self._m, n1, n2, td, lo, hi, self.adaptive, self._seed_bounds, self._coef,
+        a, f = k.swarm(*self._m, n1, n2, td, lo, hi, self.adaptive, self._range_ends, self._coef,
                        self._size, gen, rand, hg, hf)  # fmt: skip
         return float(a), float(f), hg, hf
 
@@ -244,6 +250,8 @@ def make_strategy(
         return Optimal(emap, params)
     if name == "anlpso":
         return Swarm(emap, params, adaptive=True)
+    if name == "anlpso_bounds":
+        return Swarm(emap, params, adaptive=True, bounds=True)
     if name == "pso":
         return Swarm(emap, params, adaptive=False)
     if name == "table":

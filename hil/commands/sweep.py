@@ -31,8 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--set", action="append", default=[], metavar="KEY=VALUES",
                    help="an axis (KEY=40:120:9 or KEY=a,b,c) or a fixed value (KEY=VALUE)")  # fmt: skip
     g.add_argument("--cycle", help="cycle(s), comma separated")
-    g.add_argument("--strategy", help="strategy/Table 5 row(s), comma separated "
-                   "(also single, anlpso-paper)")  # fmt: skip
+    g.add_argument("--strategy", help="strategy/Table 5 row(s), comma separated (also single)")
     g.add_argument("--powertrain", help="dual, single or dual,single")
     g.add_argument("--seeds", type=int, metavar="N", help="N replicates (case seeds differ)")
     g.add_argument("--sweep-seed", type=int, default=0, help="the seed case seeds derive from")

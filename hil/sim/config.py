@@ -127,12 +127,35 @@ def parse_override(text: str) -> tuple[str, Any]:
 
 #: Keys a vehicle TOML may leave out (their defaults apply), but ``--set`` may still set.
 OPTIONAL_KEYS = {"cycle.repeat": 1}
+#: Keys that were removed, with what to use instead: a config or ``--set`` naming one fails.
+REMOVED_KEYS = {
+    "strategy.anlpso.seed_bounds": 'use strategy.name = "anlpso_bounds" for the range-end '
+    'candidates ("anlpso" is the paper\'s algorithm)',
+}
+
+
+def _removed_key_error(dotted: str) -> HilError:
+    return HilError(f"removed config key {dotted!r}: {REMOVED_KEYS[dotted]}")
+
+
+def _check_removed_keys(raw: dict[str, Any]) -> None:
+    """A HilError for the first removed key ``raw`` still sets (an old vehicle TOML)."""
+    for dotted in REMOVED_KEYS:
+        node: Any = raw
+        for part in dotted.split("."):
+            if not isinstance(node, dict) or part not in node:
+                break
+            node = node[part]
+        else:
+            raise _removed_key_error(dotted)
 
 
 def apply_overrides(raw: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
     """A deep copy of ``raw`` with dotted keys replaced; unknown keys are an error."""
     out = copy.deepcopy(raw)
     for dotted, value in overrides.items():
+        if dotted in REMOVED_KEYS:
+            raise _removed_key_error(dotted)
         parts = dotted.split(".")
         node = out
         for part in parts[:-1]:
@@ -203,6 +226,7 @@ def build_config(
     raw: dict[str, Any], source: str = "<dict>", overrides: dict[str, Any] | None = None
 ) -> RunConfig:
     """Check every value and build the model dataclasses."""
+    _check_removed_keys(raw)
     sim = _section(raw, "simulation")
     dt = _num(sim, "simulation", "step_s", 0.0, 10.0, lo_open=True)
     soc0 = _num(sim, "simulation", "soc_initial", 0.0, 1.0)

@@ -2,7 +2,7 @@
 
 A sweep is a union of blocks; each block is a grid (cartesian product of axes) crossed with a
 list of cases and with random samples. Axes are ``--set`` paths (``vehicle.mass_kg``) or the
-shorthands ``cycle``, ``strategy`` (a Table 5 row name: also ``single`` and ``anlpso-paper``),
+shorthands ``cycle``, ``strategy`` (a Table 5 row name: a strategy name, or ``single``),
 ``powertrain`` and ``seed`` (a replicate count or list). Every case has a stable key (its
 parameters as canonical JSON) and a strategy seed derived from the sweep seed and that key, so
 any engine, in any order, on any machine, gives the same table.
@@ -22,13 +22,13 @@ from typing import Any
 import numpy as np
 
 from hil.errors import HilError
+from vcu_sim.interface import STRATEGIES
 
 #: Shorthand axis names and the config path each one sets.
 SHORTHANDS = {"cycle": "cycle.name", "powertrain": "powertrain.type"}
 #: Table 5 row names that are not a strategy name alone: the overrides they stand for.
 ROW_ALIASES: dict[str, dict[str, Any]] = {
     "single": {"powertrain.type": "single"},
-    "anlpso-paper": {"strategy.name": "anlpso", "strategy.anlpso.seed_bounds": False},
 }
 MODES = ("offline", "hil")
 _RANGE = re.compile(r"^\s*(-?[\d.eE+-]+)\s*:\s*(-?[\d.eE+-]+)\s*:\s*(\d+)\s*$")
@@ -239,6 +239,11 @@ def _resolve(params: dict[str, Any]) -> dict[str, Any]:
         if name in ("label", "replicate"):
             continue
         if name == "row":
+            if v not in ROW_ALIASES and v not in STRATEGIES:
+                rows = ", ".join((*STRATEGIES, *ROW_ALIASES))
+                raise HilError(
+                    f"sweep: unknown strategy (Table 5 row) {v!r}: expected one of {rows}"
+                )
             ov.update(ROW_ALIASES.get(v, {"strategy.name": v}))
         else:
             ov[SHORTHANDS.get(name, name)] = v

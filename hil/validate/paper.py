@@ -34,7 +34,9 @@ PAPER_LOSS_REDUCTION = {"nedc": (12.17, 8.1), "wltc": (11.91, 8.07)}  # vs even,
 PAPER_VALIDATION = {"soc_start": 0.90, "soc_end_sim": 0.8487, "soc_end_measured": 0.848}
 PAPER_COMPUTE_S_PER_S = {"nedc": 0.031, "wltc": 0.036}  # 377 s / 1180 s, 665 s / 1800 s
 PAPER_FIG17 = {"torque_nm": 85.0, "speed_rpm": 5400.0, "alpha": 0.449, "fitness_pct": 93.77345}
-TABLE5_ROWS = ("single", "even", "rule", "anlpso", "anlpso-paper", "pso", "optimal", "table")
+#: Our Table 5 rows: the paper's four, our ANLPSO variant (range-end candidates), standard PSO,
+#: the exhaustive optimum and the table lookup.
+TABLE5_ROWS = ("single", "even", "rule", "anlpso", "anlpso_bounds", "pso", "optimal", "table")
 
 
 @dataclass
@@ -54,9 +56,6 @@ class PaperResults:
 def _variant(cfg: RunConfig, row: str, seed: int = 0) -> RunConfig:
     if row == "single":
         return single_config(cfg)
-    if row == "anlpso-paper":
-        sw = replace(cfg.strategy.anlpso, seed_bounds=False)
-        return with_strategy(cfg, "anlpso", anlpso=sw, seed=seed)
     return with_strategy(cfg, row, seed=seed)
 
 
@@ -131,8 +130,9 @@ def calibrate_t_switch(cfg: RunConfig, cycles: tuple[str, ...] = ("nedc", "wltc"
 
 def figure17(cfg: RunConfig, seeds: int = 200, torque_nm: float = 85.0,
              speed_rpm: float = 5400.0) -> dict[str, Any]:  # fmt: skip
-    """PSO vs ANLPSO at one operating point: gBest and fitness per iteration, over many seeds,
-    and how often each gets within 0.01 % of the exhaustive optimum."""
+    """PSO vs ANLPSO (the paper's and ours with the range ends) at one operating point: gBest
+    and fitness per iteration, over many seeds, and how often each gets within 0.01 % of the
+    exhaustive optimum."""
     emap = cfg.plant.motor.efficiency_map
     tmax = cfg.plant.motor.envelope.drive_limit_nm(speed_rpm)
     lo, hi = feasible_range(torque_nm, tmax, tmax)
@@ -141,20 +141,14 @@ def figure17(cfg: RunConfig, seeds: int = 200, torque_nm: float = 85.0,
     f_opt = opt.fitness(torque_nm, speed_rpm, speed_rpm, a_opt)
     out: dict[str, Any] = {"alpha_opt": a_opt, "fitness_opt": f_opt, "torque_nm": torque_nm,
                            "speed_rpm": speed_rpm, "seeds": seeds}  # fmt: skip
-    variants = {
-        "pso": (False, None),
-        "anlpso": (True, True),
-        "anlpso-paper": (True, False),
-    }
+    variants = {"pso": (False, False), "anlpso": (True, False), "anlpso_bounds": (True, True)}
     for name, (adaptive, bounds) in variants.items():
         hist_f = []
         hist_g = []
         finals = []
         for seed in range(seeds):
             sp = replace(cfg.strategy, seed=seed)
-            if bounds is not None:
-                sp = replace(sp, anlpso=replace(sp.anlpso, seed_bounds=bounds))
-            sw = Swarm(emap, sp, adaptive=adaptive)
+            sw = Swarm(emap, sp, adaptive=adaptive, bounds=bounds)
             a, f, hg, hf = sw.run(torque_nm, speed_rpm, speed_rpm, lo, hi, history=True)
             hist_f.append(hf.copy())
             hist_g.append(hg.copy())
@@ -180,15 +174,14 @@ def figure17(cfg: RunConfig, seeds: int = 200, torque_nm: float = 85.0,
 def hardest_point(
     cfg: RunConfig, runs: dict, n_points: int = 400, seeds: int = 5
 ) -> tuple[float, float]:
-    """The NEDC driving point (torque, speed) where the paper-exact ANLPSO misses the optimum
-    most, averaged over a few seeds: a bimodal objective, the case Figure 17 is about."""
+    """The NEDC driving point (torque, speed) where the paper's ANLPSO (``anlpso``) misses the
+    optimum most, averaged over a few seeds: a bimodal objective, the case Figure 17 is about."""
     tr = runs[("nedc", "optimal")].trace
     drive = tr[tr["mode"] == 1]
     idx = np.linspace(0, len(drive) - 1, min(n_points, len(drive))).astype(int)
     emap, env = cfg.plant.motor.efficiency_map, cfg.plant.motor.envelope
     opt = Optimal(emap, cfg.strategy)
-    sp = replace(cfg.strategy, anlpso=replace(cfg.strategy.anlpso, seed_bounds=False))
-    swarms = [Swarm(emap, replace(sp, seed=s), adaptive=True) for s in range(seeds)]
+    swarms = [Swarm(emap, replace(cfg.strategy, seed=s), adaptive=True) for s in range(seeds)]
     best, where = -1.0, (85.0, 5400.0)
     for td, n in zip(drive["drive_torque_demand_nm"].to_numpy()[idx],
                      drive["em1_speed_rpm"].to_numpy()[idx], strict=True):  # fmt: skip
@@ -205,8 +198,9 @@ def hardest_point(
 
 def tradeoff(cfg: RunConfig, runs: dict, sizepops=(3, 5, 10, 20), maxgens=(5, 10, 20, 40),
              n_points: int = 1500) -> pd.DataFrame:  # fmt: skip
-    """Table 4 trade-off: sizepop x maxgen against optimality and time per decision, on the
-    driving operating points of the NEDC optimal run (input power gap to the optimum)."""
+    """Table 4 trade-off of the paper's ANLPSO: sizepop x maxgen against optimality and time per
+    decision, on the driving operating points of the NEDC optimal run (input power gap to the
+    optimum)."""
     tr = runs[("nedc", "optimal")].trace
     drive = tr[tr["mode"] == 1]
     idx = np.linspace(0, len(drive) - 1, min(n_points, len(drive))).astype(int)

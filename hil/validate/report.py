@@ -114,7 +114,7 @@ def plot_efficiency_loss(res: PaperResults, cycle: str, out: Path) -> Path:
 def plot_fig17(res: PaperResults, out: Path, which: str = "paper") -> Path:
     """Figure 17: gBest and best fitness per iteration, PSO vs ANLPSO, over seeds."""
     f = res.fig17[which]
-    names = ("pso", "anlpso-paper", "anlpso")
+    names = ("pso", "anlpso", "anlpso_bounds")
     fig, axes = plt.subplots(2, 3, figsize=(14, 7), sharex=True, sharey="row")
     for col, name in enumerate(names):
         hg, hf = f[name]["hist_gbest"], f[name]["hist_fitness"]
@@ -216,7 +216,7 @@ def _table5_md(t5: pd.DataFrame) -> str:
     lines = ["| cycle | powertrain / strategy | motor loss kWh | paper | kWh/100 km | paper | vs paper | "
              "saving vs single % | paper |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     label = {"single": "single motor", "even": "dual, even", "rule": "dual, rule (102.6 Nm)",
-             "anlpso": "dual, ANLPSO", "anlpso-paper": "dual, ANLPSO (paper-exact init)",
+             "anlpso": "dual, ANLPSO", "anlpso_bounds": "dual, ANLPSO + range ends (ours)",
              "pso": "dual, standard PSO", "optimal": "dual, optimal (exhaustive)",
              "table": "dual, table lookup"}  # fmt: skip
     for r in t5.itertuples():
@@ -269,7 +269,7 @@ def write_report(res: PaperResults, out: Path) -> Path:
     opt = {c: t5.loc[(c, "optimal"), "motor_loss_kwh"] for c in ("nedc", "wltc")}
     md += ["", "Distance from the optimum (cycle motor loss): " + "; ".join(
         f"{c.upper()}: ANLPSO {(t5.loc[(c, 'anlpso'), 'motor_loss_kwh'] / opt[c] - 1) * 100:+.3f} %, "
-        f"paper-exact ANLPSO {(t5.loc[(c, 'anlpso-paper'), 'motor_loss_kwh'] / opt[c] - 1) * 100:+.3f} %, "
+        f"ANLPSO + range ends {(t5.loc[(c, 'anlpso_bounds'), 'motor_loss_kwh'] / opt[c] - 1) * 100:+.4f} %, "
         f"PSO {(t5.loc[(c, 'pso'), 'motor_loss_kwh'] / opt[c] - 1) * 100:+.3f} %, "
         f"table {(t5.loc[(c, 'table'), 'motor_loss_kwh'] / opt[c] - 1) * 100:+.4f} %" for c in ("nedc", "wltc")) + ".", ""]  # fmt: skip
     md += [
@@ -286,11 +286,12 @@ def write_report(res: PaperResults, out: Path) -> Path:
         "single-motor powertrain recovers only its axle's braking share (rear, 35 %), which is where "
         "most of the dual-motor saving comes from.",
         "",
-        "**ANLPSO variants.** `anlpso` is eq. 16-21 with Table 4 plus one addition of ours (config "
-        "`strategy.anlpso.seed_bounds`): both ends of the feasible alpha range (single-motor and "
-        "limit split) are evaluated once as gBest candidates. The paper-exact variant misses the "
-        "single-motor optimum at some points where the objective is bimodal (alpha = 0 against an "
-        "interior optimum near 0.3-0.45), which costs the loss gap shown above.",
+        "**ANLPSO variants.** `anlpso` is the paper's algorithm (eq. 16-21 with Table 4). "
+        "`anlpso_bounds` is the same swarm with one addition of ours: both ends of the feasible "
+        "alpha range (single-motor and limit split) are evaluated once as gBest candidates. The "
+        "paper's swarm misses the single-motor optimum at some points where the objective is "
+        "bimodal (alpha = 0 against an interior optimum near 0.3-0.45), which costs the loss gap "
+        "shown above.",
         "",
     ]
     md += ["Energy breakdown (kWh) of the ANLPSO and single-motor runs:", "",
@@ -320,7 +321,7 @@ def write_report(res: PaperResults, out: Path) -> Path:
                f"{rc['wltc']:.2f} kWh/100 km (WLTC).", ""]  # fmt: skip
     md += ["## Figure 17: PSO against ANLPSO", "",
            "Two operating points: the paper's (85 Nm, 5400 rpm) and the NEDC driving point where the "
-           "paper-exact ANLPSO misses the optimum most (found automatically). Share of seeds within "
+           "paper's ANLPSO misses the optimum most (found automatically). Share of seeds within "
            "0.01 % of the exhaustive optimum's fitness after 20 iterations:", ""]  # fmt: skip
     for which in ("paper", "hard"):
         f = res.fig17[which]
@@ -330,13 +331,14 @@ def write_report(res: PaperResults, out: Path) -> Path:
                   if which == "paper" else "") + f"; {f['seeds']} seeds.", "",
                "| algorithm | within 0.01 % after 20 iterations | median iteration to get there | mean final gap % | mean final alpha |",
                "|---|---|---|---|---|"]  # fmt: skip
-        for name in ("pso", "anlpso-paper", "anlpso"):
+        for name in ("pso", "anlpso", "anlpso_bounds"):
             d = f[name]
             md.append(f"| {name} | {d['reach_share'] * 100:.1f} % | {_fmt(d['median_iter_to_reach'], 1)} | "
                       f"{d['final_gap_pct_mean']:.4f} | {d['final_alpha_mean']:.3f} |")  # fmt: skip
         md += ["", f"![Figure 17, {which}](fig17_convergence_{which}.png)", ""]
     md += ["## Table 4 trade-off: swarm size x iterations", "",
-           "On 1500 driving operating points of the NEDC run: input-power gap to the exhaustive optimum "
+           "The paper's ANLPSO on 1500 driving operating points of the NEDC run: input-power gap "
+           "to the exhaustive optimum "
            "and time per decision (this machine).", "",
            "| sizepop | maxgen | evaluations | mean gap % | p99 gap % | share within 0.01 % | median us |",
            "|---|---|---|---|---|---|---|"]  # fmt: skip
