@@ -18,6 +18,7 @@ import itertools
 import math
 import os
 import re
+import time
 import tomllib
 from pathlib import Path
 
@@ -409,15 +410,43 @@ CORPUS = Path(__file__).with_name("fuzz_corpus")
 
 
 @pytest.mark.parametrize("name", ["segv_asammdf_1.mf4", "segv_asammdf_2.mf4"])
-def test_a_reader_crashing_on_a_corrupt_file_is_a_one_line_error(name: str) -> None:
+def test_a_reader_crashing_on_a_corrupt_file_is_a_one_line_error(name: str, monkeypatch) -> None:
     # found by fuzzing: two changed bytes of a real .mf4 (1: offsets 2494 and 3209, 2: 3796 and
-    # 6912, of 8712) make asammdf's get_channel_raw_bytes read out of bounds: SIGSEGV, the whole
-    # process dead. read_frames reads .mf4 in a forked child and says so in one line.
-    with pytest.raises(
-        HilError, match=r"\.mf4 reader \(python-can/asammdf\) crashed \(SIGSEGV\)"
-    ) as exc:
-        read_frames(CORPUS / name)
+    # 6912, of 8712) make asammdf's get_channel_raw_bytes read out of bounds. What follows is
+    # undefined: seen here are SIGSEGV (the whole process dead), an endless loop and, once,
+    # frames. read_frames reads .mf4 in a forked child with a time limit: the caller gets frames
+    # or a one-line HilError in bounded time, and lives.
+    import hil.logs.candump as candump
+
+    monkeypatch.setattr(candump, "ISOLATED_TIMEOUT_S", 5.0)
+    t0 = time.monotonic()
+    try:
+        f = read_frames(CORPUS / name)
+    except HilError as exc:
+        assert_one_line(exc)
+        assert re.search(r"\.mf4 reader \(python-can/asammdf\) (crashed \(SIG[A-Z]+\)|did not "
+                         r"finish in 5 s): the file is corrupt", str(exc)), str(exc)  # fmt: skip
+    else:
+        assert len(f.t_s) == len(f.can_id) == len(f.data)
+    assert time.monotonic() - t0 < 30.0
+
+
+def test_a_reader_that_never_finishes_is_killed_and_one_line(tmp_path, monkeypatch) -> None:
+    # the other outcome of such a file, made certain: a reader stuck in a loop
+    import hil.logs.candump as candump
+
+    def stuck(p):
+        while True:
+            pass
+
+    monkeypatch.setattr(candump, "_read_with_python_can", stuck)
+    path = tmp_path / "stuck.mf4"
+    path.write_bytes(b"\0" * 1000)
+    t0 = time.monotonic()
+    with pytest.raises(HilError, match=r"did not finish in 1 s: the file is corrupt") as exc:
+        candump._read_isolated(path, timeout_s=1.0)
     assert_one_line(exc.value)
+    assert time.monotonic() - t0 < 10.0
 
 
 def test_corrupt_timestamps_and_ids_are_garbage_not_frames(fuzz_dir) -> None:

@@ -549,18 +549,31 @@ def _read_with_python_can(p: Path) -> Frames:
     )
 
 
-def _read_isolated(p: Path) -> Frames:
+#: The forked reader of :func:`_read_isolated` gets this long, plus ``ISOLATED_S_PER_MB`` per
+#: megabyte of file (a sound .mf4 reads at several MB/s): a corrupt file can also send asammdf
+#: into an endless loop instead of a crash.
+ISOLATED_TIMEOUT_S = 60.0
+ISOLATED_S_PER_MB = 20.0
+
+
+def _read_isolated(p: Path, timeout_s: float | None = None) -> Frames:
     """``_read_with_python_can`` in a forked child (a few ms: the modules are loaded already), so
-    a reader that crashes the process on a corrupt file is a HilError here, not a dead ``hil``.
-    Without ``os.fork`` (not POSIX) the file is read in this process."""
+    a reader that crashes the process on a corrupt file is a HilError here, not a dead ``hil``,
+    and one that never finishes is killed after ``timeout_s`` (default: ``ISOLATED_TIMEOUT_S``
+    plus ``ISOLATED_S_PER_MB`` per MB). Without ``os.fork`` (not POSIX) the file is read in
+    this process."""
     import os
     import pickle
+    import select
     import signal
+    import time
 
     if not hasattr(os, "fork"):
         return _read_with_python_can(p)
     import can.io.mf4  # noqa: F401  (loaded here once, not in every child)
 
+    if timeout_s is None:
+        timeout_s = ISOLATED_TIMEOUT_S + ISOLATED_S_PER_MB * p.stat().st_size / 1e6
     r, w = os.pipe()
     pid = os.fork()
     if pid == 0:  # the child: read, send the result, leave without any cleanup of the parent's
@@ -580,8 +593,21 @@ def _read_isolated(p: Path) -> Frames:
         finally:
             os._exit(0)
     os.close(w)
-    with os.fdopen(r, "rb") as fh:
-        payload = fh.read()
+    deadline = time.monotonic() + timeout_s
+    chunks: list[bytes] = []
+    with os.fdopen(r, "rb", buffering=0) as fh:
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([fh], [], [], left)[0]:
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+                raise HilError(f"log {p}: the {p.suffix} reader (python-can/asammdf) did not "
+                               f"finish in {timeout_s:.0f} s: the file is corrupt")  # fmt: skip
+            chunk = fh.read(1 << 20)
+            if not chunk:
+                break
+            chunks.append(chunk)
+    payload = b"".join(chunks)
     _, status = os.waitpid(pid, 0)
     if os.WIFSIGNALED(status):
         try:
