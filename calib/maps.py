@@ -35,6 +35,16 @@ def electrical_power_w(speed_axis: np.ndarray, torque_axis: np.ndarray, table: n
     return mech * eta, eta
 
 
+@numba.njit(cache=True)
+def electrical_power_pair_w(speed_axis: np.ndarray, torque_axis: np.ndarray, table: np.ndarray,
+                            speed_rpm: float, torque1_nm: float,
+                            torque2_nm: float) -> tuple[float, float, float, float]:  # fmt: skip
+    """``electrical_power_w`` of two motors with this map at one speed: (P1, eta1, P2, eta2)."""
+    p1, e1 = electrical_power_w(speed_axis, torque_axis, table, speed_rpm, torque1_nm)
+    p2, e2 = electrical_power_w(speed_axis, torque_axis, table, speed_rpm, torque2_nm)
+    return p1, e1, p2, e2
+
+
 @dataclass(frozen=True)
 class EfficiencyMap:
     """Efficiency (fraction in (0, 1]) over speed (rpm, ascending) x torque (Nm, ascending)."""

@@ -259,11 +259,15 @@ class Plant:
             hyd_r *= scale
         n = veh.motor_speed_rpm(dyn.mean_speed_mps)
         omega = n * RPM_TO_RAD_S
-        pe1, eta1 = self.em1.power_and_eta(n, t1)
-        if self.em2 is not None:
+        if self.em2 is self.em1:  # identical motors on one speed: one call for both
+            pe1, eta1, pe2, eta2 = self.em1.power_and_eta_pair(n, t1, t2)
+            n2 = n
+        elif self.em2 is not None:
+            pe1, eta1 = self.em1.power_and_eta(n, t1)
             pe2, eta2 = self.em2.power_and_eta(n, t2)
             n2 = n
         else:
+            pe1, eta1 = self.em1.power_and_eta(n, t1)
             pe2 = eta2 = n2 = 0.0
         mech1 = t1 * omega
         mech2 = t2 * omega

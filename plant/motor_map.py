@@ -11,7 +11,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from calib.maps import RPM_TO_RAD_S, EfficiencyMap, TorqueEnvelope, electrical_power_w
+from calib.maps import (
+    RPM_TO_RAD_S,
+    EfficiencyMap,
+    TorqueEnvelope,
+    electrical_power_pair_w,
+    electrical_power_w,
+)
 
 
 @dataclass(frozen=True)
@@ -30,6 +36,21 @@ class MotorModel:
         if torque_nm == 0.0:
             p += self.drag_loss_w_per_krpm * speed_rpm / 1000.0
         return p, eta
+
+    def power_and_eta_pair(
+        self, speed_rpm: float, torque1_nm: float, torque2_nm: float
+    ) -> tuple[float, float, float, float]:
+        """``power_and_eta`` of two motors of this model at one speed, (P1, eta1, P2, eta2):
+        the two motors of one axle speed in a single compiled call."""
+        m = self.efficiency_map
+        p1, e1, p2, e2 = electrical_power_pair_w(
+            m.speed_rpm, m.torque_nm, m.efficiency, speed_rpm, torque1_nm, torque2_nm
+        )
+        if torque1_nm == 0.0:
+            p1 += self.drag_loss_w_per_krpm * speed_rpm / 1000.0
+        if torque2_nm == 0.0:
+            p2 += self.drag_loss_w_per_krpm * speed_rpm / 1000.0
+        return p1, e1, p2, e2
 
     def doubled(self) -> MotorModel:
         """A motor of double rating: the same map with its torque axis doubled (``single``)."""

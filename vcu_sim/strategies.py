@@ -138,6 +138,10 @@ class Optimal(SplitStrategy):
         return float(k.exhaustive(*self._m, n1, n2, td, lo, hi, self.params.optimal_step)[0])
 
 
+#: Steps of random numbers a swarm strategy draws at once (see ``Swarm._draw``).
+RAND_BLOCK = 256
+
+
 class Swarm(SplitStrategy):
     """ANLPSO (paper eq. 16-21, Table 4) or, with ``adaptive=False``, standard PSO.
 
@@ -172,9 +176,22 @@ class Swarm(SplitStrategy):
         self._n_rand = 2 * self._size + 2 * self._gen * self._size
         self._no_hist = np.empty(0)
         self._pending: np.ndarray | None = None
+        self._block = np.empty((0, self._n_rand))
+        self._row = 0
+
+    def _draw(self) -> np.ndarray:
+        """The next ``_n_rand`` uniforms of the stream. Drawn ``RAND_BLOCK`` steps at a time:
+        one ``random((B, n))`` is the same stream as B calls of ``random(n)``, for a fraction
+        of the calls' overhead."""
+        if self._row == len(self._block):
+            self._block = self.rng.random((RAND_BLOCK, self._n_rand))
+            self._row = 0
+        row = self._block[self._row]
+        self._row += 1
+        return row
 
     def begin_step(self) -> None:
-        self._pending = self.rng.random(self._n_rand)
+        self._pending = self._draw()
 
     def alpha(self, td_nm, n1_rpm, n2_rpm, t1_max, t2_max):
         lo, hi = feasible_range(td_nm, t1_max, t2_max, self.alpha_max)
@@ -182,14 +199,20 @@ class Swarm(SplitStrategy):
         return self.choose(td_nm, n1_rpm, n2_rpm, lo, hi)
 
     def choose(self, td, n1, n2, lo, hi):
-        return self.run(td, n1, n2, lo, hi)[0]
+        # ``run`` without its history arrays and result tuple: this is the per-step path
+        rand, self._pending = self._pending, None
+        if rand is None:
+            rand = self._draw()
+        h = self._no_hist
+        return float(k.swarm(*self._m, n1, n2, td, lo, hi, self.adaptive, self._range_ends,
+                             self._coef, self._size, self._gen, rand, h, h)[0])  # fmt: skip
 
     def run(self, td, n1, n2, lo, hi, history: bool = False):
         """One optimisation; returns (alpha, fitness, gbest per iteration, fitness per iteration)."""
         gen = self._gen
         rand, self._pending = self._pending, None
         if rand is None:
-            rand = self.rng.random(self._n_rand)
+            rand = self._draw()
         hg = np.empty(gen) if history else self._no_hist
         hf = np.empty(gen) if history else self._no_hist
         a, f = k.swarm(*self._m, n1, n2, td, lo, hi, self.adaptive, self._range_ends, self._coef,
