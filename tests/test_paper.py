@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pandas as pd
 import pytest
 
@@ -20,6 +22,9 @@ def test_paper_command_writes_report(tmp_path) -> None:
         "## Table 4 trade-off",
         "## Validation case",
         "84.87 %",
+        "## Studies at scale (`hil sweep`)",
+        "| `offset_budget` |",
+        "`hil sweep sweeps/table4_tradeoff.toml`",
     ):
         assert needle in md
     for png in ("fig12_validation.png", "fig_strategies_nedc.png", "fig_strategies_wltc.png",
@@ -61,3 +66,32 @@ def test_t_switch_calibration_finds_a_minimum() -> None:
     assert cal["energy_kwh"] == min(energies.values())
     assert cal["energy_kwh"] <= cal["energy_at_paper_t_switch_kwh"]
     assert 0.0 <= cal["t_switch_nm"] <= 234.0
+
+
+def test_report_lists_every_shipped_study_and_links_its_results(tmp_path) -> None:
+    """The paper report's studies section: every spec of sweeps/ with its size and command, and
+    a relative link to a study's REPORT.md with its done count where its results exist."""
+    from hil.sweep.spec import expand, load_spec
+    from hil.validate.report import studies_markdown
+
+    root = Path(__file__).resolve().parents[1]
+    sweeps = root / "sweeps"
+    studies = tmp_path / "recordings" / "sweeps"
+    (studies / "t_switch").mkdir(parents=True)
+    (studies / "t_switch" / "REPORT.md").write_text("# t_switch\n")
+    pd.DataFrame({"case_id": ["a", "b", "c"]}).to_parquet(studies / "t_switch" / "results.parquet")
+    out = tmp_path / "report"
+    md = "\n".join(studies_markdown(out, sweeps, studies))
+    specs = sorted(sweeps.glob("*.toml"))
+    assert len(specs) >= 4
+    for path in specs:
+        spec = load_spec(path)
+        (row,) = [r for r in md.splitlines() if r.startswith(f"| `{spec.name}` |")]
+        assert f"| {len(expand(spec))} |" in row and f"`hil sweep {path.as_posix()}`" in row
+        assert "cannot be read" not in row
+        if spec.name == "t_switch":
+            assert "[REPORT.md](../recordings/sweeps/t_switch/REPORT.md)" in row
+            assert "3 of 54 cases done" in row
+        else:
+            assert row.endswith("| not run here yet |")
+    assert "T_switch of the rule strategy against even and ANLPSO, on NEDC and WLTC" in md

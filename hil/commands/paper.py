@@ -17,6 +17,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", metavar="DIR", default="report", help="output folder (default: report)")
     p.add_argument("--seeds", type=int, default=200, help="seeds for the Figure 17 study")
     p.add_argument("--no-calibration", action="store_true", help="skip the T_switch calibration")
+    p.add_argument("--sweeps", metavar="DIR", default="sweeps",
+                   help="sweep specs to list as the report's studies (default: sweeps)")  # fmt: skip
+    p.add_argument("--studies", metavar="DIR", default="recordings/sweeps",
+                   help="where their results are, linked when present (default: recordings/sweeps)")  # fmt: skip
     p.set_defaults(func=run)
 
 
@@ -28,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     res = reproduce(cfg, seeds=args.seeds, calibrate=not args.no_calibration,
                     log=lambda m: print(m, file=sys.stderr))  # fmt: skip
-    path = write_report(res, Path(args.out))
+    path = write_report(res, Path(args.out), Path(args.sweeps), Path(args.studies))
     t5 = res.table5
     print("Table 5 (ours | paper), kWh/100 km:")
     for r in t5.itertuples():

@@ -233,8 +233,70 @@ def _table5_md(t5: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
-def write_report(res: PaperResults, out: Path) -> Path:
-    """REPORT.md and the PNG figures into ``out``."""
+#: Where ``hil paper`` looks for the shipped sweep studies and for their results.
+SWEEPS_DIR = Path("sweeps")
+STUDIES_DIR = Path("recordings") / "sweeps"
+
+
+def _spec_blurb(path: Path) -> str:
+    """The first sentence of a spec file's leading comment (what the study is)."""
+    words: list[str] = []
+    for line in path.read_text().splitlines():
+        if not line.startswith("#"):
+            break
+        text = line.lstrip("#").strip()
+        if not text or text.startswith(("hil sweep", "->")):
+            break
+        words.append(text)
+    blurb = " ".join(words)
+    return blurb.split(". ")[0].rstrip(".") + "." if blurb else ""
+
+
+def studies_markdown(out: Path, sweeps_dir: Path = SWEEPS_DIR,
+                     studies_dir: Path = STUDIES_DIR) -> list[str]:  # fmt: skip
+    """The report's section on the sweep studies: each spec of ``sweeps_dir`` with what it is,
+    its size and command, and a link to its results under ``studies_dir`` where it has run."""
+    import os
+
+    from hil.errors import HilError
+    from hil.sweep.spec import expand, load_spec
+
+    md = ["## Studies at scale (`hil sweep`)", "",
+          "The sensitivity and trade-off studies behind this report are sweep specs in "
+          f"`{sweeps_dir}/`; each runs on every core or on a Dask cluster (docs/sweeps.md says how, "
+          "and what they found on this machine). Their results, where they have been run here, "
+          f"are linked from `{studies_dir}/<name>/`.", "",
+          "| study | what it varies | cases | run with | results |", "|---|---|---|---|---|"]  # fmt: skip
+    specs = sorted(sweeps_dir.glob("*.toml")) if sweeps_dir.is_dir() else []
+    for path in specs:
+        try:
+            spec = load_spec(path)
+            n = str(len(expand(spec)))
+        except HilError as exc:  # a broken spec is reported in its row, not a failed report
+            md.append(f"| `{path.name}` | cannot be read: {exc} | | | |")
+            continue
+        done = studies_dir / spec.name
+        links = []
+        for name in ("REPORT.md", "OFFSET.md"):
+            if (done / name).is_file():
+                links.append(f"[{name}]({os.path.relpath(done / name, out)})")
+        table = done / "results.parquet"
+        if table.is_file():
+            rows = len(pd.read_parquet(table, columns=["case_id"]))
+            links.append(f"{rows} of {n} cases done")
+        md.append(f"| `{spec.name}` | {_spec_blurb(path)} | {n} | `hil sweep {path.as_posix()}` | "
+                  f"{', '.join(links) if links else 'not run here yet'} |")  # fmt: skip
+    if not specs:
+        md.append(f"| | no sweep specs in `{sweeps_dir}/` | | | |")
+    md += ["", "`hil calibrate t-switch` (a GA over T_switch, docs/sweeps.md) is the sweep-engine "
+           "counterpart of the T_switch calibration above.", ""]  # fmt: skip
+    return md
+
+
+def write_report(res: PaperResults, out: Path, sweeps_dir: Path = SWEEPS_DIR,
+                 studies_dir: Path = STUDIES_DIR) -> Path:  # fmt: skip
+    """REPORT.md and the PNG figures into ``out``; the sweep studies of ``sweeps_dir`` are
+    listed and their results in ``studies_dir`` linked."""
     out.mkdir(parents=True, exist_ok=True)
     figs = [
         plot_validation(
@@ -358,7 +420,8 @@ def write_report(res: PaperResults, out: Path) -> Path:
     for r in res.compute.itertuples():
         md.append(f"| {r.cycle.upper()} | {r.strategy} | {r.median_us:.1f} | {r.p99_us:.1f} | "
                   f"{r.compute_s_per_sim_s:.2e} | {_fmt(r.paper_s_per_sim_s, 3)} | {r.wall_s:.2f} |")  # fmt: skip
-    md += ["", "## Figures", ""]
+    md += [""] + studies_markdown(out, sweeps_dir, studies_dir)
+    md += ["## Figures", ""]
     md += [f"![{p.stem}]({p.name})" for p in figs if not p.name.startswith(("fig17", "fig12"))]
     md += [
         "",
