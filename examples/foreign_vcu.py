@@ -34,9 +34,15 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import can
-import cantools
-import cantools.database
+if __name__ == "__main__":
+    # `import can` imports asammdf (and with it pandas and numpy) whenever it is installed, for
+    # MF4 log files; this VCU writes no log files. Keeping it out cuts the VCU's start-up from
+    # ~1.5 s to ~0.4 s on a PC, and by about half a minute under the test VM's emulation.
+    sys.modules.setdefault("asammdf", None)  # type: ignore[assignment]
+
+import can  # noqa: E402
+import cantools  # noqa: E402
+import cantools.database  # noqa: E402
 
 DEFAULT_DBC = Path(__file__).resolve().parent.parent / "dbc" / "dual_ev.dbc"
 
@@ -454,10 +460,8 @@ class ForeignVcu:
         self.last_step = -1
         self._last_answer: tuple[int, dict[str, float]] | None = None
 
-    def _compute(self, stamp: int, now_s: float, *, startup: bool = False) -> dict[str, float]:
-        """Outputs of one task at ``now_s`` with the step stamps, by signal name. ``startup``
-        (lock-step, step 0 before any step): a safe-state answer is not counted as a step; the
-        plant does not take it and sends step 0 again (docs/can-contract.md, start-up)."""
+    def _compute(self, stamp: int, now_s: float) -> dict[str, float]:
+        """Outputs of one task at ``now_s`` with the step stamps, by signal name."""
         t0 = time.perf_counter_ns()
         self.rx.tick(now_s, INPUT_MESSAGES)  # one supervision period per task
         if all(self.rx.usable(n) for n in INPUT_MESSAGES):
@@ -467,11 +471,8 @@ class ForeignVcu:
             out = self.split(inp, self.cal)
         else:
             out = safe_state()
-        if startup and out["mode"] == SAFE_STATE:
-            self.startup_safe_answers += 1
-        else:
-            self.steps += 1
-            self.safe_steps += out["mode"] == SAFE_STATE
+        self.steps += 1
+        self.safe_steps += out["mode"] == SAFE_STATE
         echo = stamp % STEP_MODULO
         out.update(torque_cmd_step=echo, brake_cmd_step=echo, status_step=echo,
                    vcu_compute_us=(time.perf_counter_ns() - t0) / 1000.0)  # fmt: skip
@@ -526,9 +527,14 @@ class ForeignVcu:
                 values = self._last_answer[1]  # the plant re-sent step k: the same answer
             else:
                 step_time_s = k * self.period_s
-                values = self._compute(k, step_time_s, startup=k == 0 and not self.steps)
-                if not self.steps:  # step 0 in the safe state (we came up half-way through
-                    self._send(values)  # its frames): not kept, the plant sends it again
+                values = self._compute(k, step_time_s)
+                if k == 0 and self.steps == 1 and values["mode"] == SAFE_STATE:
+                    # we came up half-way through step 0's frames: the plant does not take
+                    # this answer and sends step 0 again (docs/can-contract.md, start-up), so
+                    # it is no step, and step 0 is computed again then
+                    self.steps, self.safe_steps = 0, 0
+                    self.startup_safe_answers += 1
+                    self._send(values)
                     continue
                 self._last_answer = (k, values)
             self._send(values)

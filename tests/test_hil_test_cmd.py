@@ -95,27 +95,25 @@ def test_foreign_vcu_passes_paper_even_noregen_as_another_process_over_udp_multi
 
 
 @pytest.mark.vcan
-@pytest.mark.vcan_extra  # not yet passed as a whole in the VM: run with HIL_VCAN_EXTRA=1
 def test_foreign_vcu_passes_paper_even_noregen_over_vcan(vcan_channel, tmp_path):
-    """The same over SocketCAN in the VM, 20 s of NEDC (Python there is 15-40x slower; the
-    foreign VCU alone takes 1-2 minutes to start under a loaded host)."""
+    """The issue's must-show over SocketCAN in the VM: the foreign VCU as another process
+    passes the case, its consumption within 0.1 % of the builtin even VCU's (the case's ref
+    criterion). 20 s of NEDC: Python in the VM is 15-40x slower, and most of the ~80 s this
+    takes there is start-up (the hil test process, and the VCU's, ~30 s)."""
     out = tmp_path / "foreign"
+    t0 = time.monotonic()
     proc = hil_test(str(SCENARIO), "--vcu", FOREIGN, "--bus", f"socketcan:{vcan_channel}",
                     "--out", str(out), "--segment", "0:20", "--startup-timeout", "600",
                     timeout=1200)  # fmt: skip
-    case = out / "paper_even_noregen"
-    verdict = json.loads((case / "verdict.json").read_text())
-    failed = {c["criterion"]: c for c in verdict["criteria"] if not c["passed"]}
-    if failed:
-        # Known start-up race (lock-step): a VCU that comes up while the plant re-sends step 0
-        # can catch a step's frames half-way and answer step 0 in the safe state; the plant
-        # takes that answer, so step 0 runs in the fallback. Anything else is a failure.
-        import pandas as pd
-
-        safe = pd.read_parquet(case / "trace.parquet")["mode"].to_numpy() == 15
-        assert set(failed) <= {"plant_fallback_steps == 0", "no safe state"}, proc.stdout
-        assert list(safe.nonzero()[0]) == [0], proc.stdout
-        pytest.xfail("step 0 in the safe state: the VCU started while step 0 was being re-sent")
+    wall = time.monotonic() - t0
+    assert (out / "results.json").is_file(), proc.stdout + proc.stderr
+    [res] = json.loads((out / "results.json").read_text())["cases"]
+    path = out / "paper_even_noregen" / "summary.json"
+    s = json.loads(path.read_text()) if path.is_file() else {}
+    print(f"hil test over {vcan_channel}: {wall:.1f} s in all, the case {res['wall_s']:.1f} s, "
+          f"VCU up after {s.get('vcu_startup_s')} s, run {s.get('hil_wall_s')} s; VCU exit "
+          f"{s.get('vcu_exit')} (stopped by {s.get('vcu_stopped_by')}); consumption "
+          f"{s.get('consumption_kwh_per_100km')} kWh/100 km")  # fmt: skip
     check_foreign_pass(out, proc, 200, exit_on_end=False)
 
 
