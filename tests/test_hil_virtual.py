@@ -76,12 +76,25 @@ def test_lockstep_energy_within_0_1_pct_of_offline(nedc_hil) -> None:
     assert e_h["battery"] == pytest.approx(e_o["battery"], rel=1e-3)
     assert e_h["motor_loss"] == pytest.approx(e_o["motor_loss"], rel=1e-3)
     assert summary["soc_end"] == pytest.approx(off.summary["soc_end"], abs=1e-4)
-    # Against the unquantised run, torques differ by the signals' resolution (pedal 1e-4 x
-    # available torque ~ 0.02 Nm, command 0.01 Nm) except at the few steps where a quantised
-    # input flips a threshold (regen below 5 km/h) or the optimiser's flat optimum: count them.
+    # Against the unquantised run, torques differ by the signals' resolution (from the DBC):
+    # the pedal's step x the available torque, the brake command's step x G_brk x the axle's
+    # share at the motor (front: ~0.055 Nm), plus the command's own step; except at the few
+    # steps where a quantised input flips a threshold (regen below 5 km/h) or the optimiser's
+    # flat or bimodal optimum: count those.
+    from hil.can.codec import load_dbc
+
+    db = load_dbc()
+    scale = {s.name: s.scale for m in db.messages for s in m.signals}
+    cal = base_config("nedc").vcu.calibration
+    g = cal.final_drive_ratio / cal.transmission_efficiency  # motor torque per wheel torque
+    pedal_nm = scale["accel_pedal"] * 2.0 * float(cal.envelope.max_drive_nm.max())
+    brake_nm = scale["brake_cmd"] * cal.max_brake_torque_nm / g
+    cmd_nm = scale["em1_torque_cmd_nm"]
+    res1 = max(pedal_nm, brake_nm * (1.0 - cal.brake_front_share)) + cmd_nm  # rear
+    res2 = max(pedal_nm, brake_nm * cal.brake_front_share) + cmd_nm  # front
     for col, res, outliers in (
-        ("em1_torque_nm", 0.03, 5),
-        ("em2_torque_nm", 0.03, 5),
+        ("em1_torque_nm", res1, 5),
+        ("em2_torque_nm", res2, 5),
         ("alpha", 2e-4, 5),
     ):
         d = np.abs(trace[col] - off.trace[col]).to_numpy()
