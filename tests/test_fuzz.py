@@ -275,6 +275,7 @@ def fault_texts(draw: st.DrawFn) -> str:
 @example("wrong-length:VCU_TorqueCmd@1,dlc=1e400")  # was OverflowError: int(inf)
 @example("skip-counter:VCU_Status@1+1,by=inf")  # accepted, then int(inf) in the bus path
 @example("unknown-id@1+1,id=0x800")  # accepted, not a standard id
+@example("a,0\r0=")  # the parameter name was echoed raw: a message of two lines
 def test_parse_fault_gives_a_spec_or_a_one_line_error(text: str) -> None:
     try:
         spec = parse_fault(text)

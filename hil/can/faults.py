@@ -236,7 +236,7 @@ def parse_fault(text: str, where: str = "--fault") -> FaultSpec:
         key, eq, val = item.partition("=")
         if not eq:
             raise HilError(f"{where}: parameter {item!r}: expected key=value")
-        params[key.strip()] = _number(val.strip(), key.strip(), where)
+        params[key.strip()] = _number(val.strip(), f"parameter {key.strip()!r}", where)
     return _build(m["kind"], m["target"], start, dur, params, where, text)
 
 
