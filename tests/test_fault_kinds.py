@@ -319,8 +319,7 @@ def test_killed_plant_process_leaves_a_complete_log_and_the_vcu_stops_in_one_lin
 # a subset of the campaign over SocketCAN vcan0, plant and VCU as two processes (in the VM)
 
 
-@pytest.mark.vcan
-@pytest.mark.vcan_extra  # passed once in the VM (214 s); kept out of CI for VM time: HIL_VCAN_EXTRA=1
+@pytest.mark.vcan  # in CI (issue 11: a subset of the campaign over vcan0, the VCU a process)
 def test_campaign_subset_over_vcan_with_the_vcu_as_a_process(vcan_channel, tmp_path) -> None:
     """Three cases of the campaign (a VCU output lost at the plant, one corrupt VCU input, a
     VCU paused by SIGSTOP/SIGCONT) in one lock-step run over vcan0 with hil plant and hil vcu as

@@ -308,6 +308,9 @@ def _segment(tmp_path: Path, seconds: int) -> str:
 
 
 @pytest.mark.vcan
+# The path (hil's plant node and this VCU as processes over vcan0) is in CI through `hil test`
+# (tests/test_hil_test_cmd.py); this one, with `hil plant`'s CLI, runs with HIL_VCAN_EXTRA=1.
+@pytest.mark.vcan_extra
 def test_hil_plant_and_foreign_vcu_as_two_processes_over_vcan(vcan_channel, tmp_path) -> None:
     cycle = _segment(tmp_path, 60)
     bus = f"socketcan:{vcan_channel}"
