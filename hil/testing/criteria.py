@@ -66,6 +66,7 @@ SUMMARY_FIELDS = (
     "steps", "hil_wall_s", "x_real_time", "plant_fallback_steps", "plant_held_steps",
     "plant_late_commands", "plant_rx_errors", "plant_faults_frames_touched",
     "plant_faults_bus_frames_sent", "plant_frames_sent",
+    "plant_startup_safe_answers",  # step-0 answers in the safe state not taken at start-up
     *(f"plant_rx_{k}" for k in PLANT_RX_COUNTS),
     # real-time clock only
     "plant_frame_period_jitter_median_us", "plant_frame_period_jitter_p99_us",
@@ -74,7 +75,8 @@ SUMMARY_FIELDS = (
     # hil test: what it saw of the VCU and the trace
     "vcu_startup_s", "vcu_exit", "safe_state_steps", "safe_state_s",
     # the builtin VCU's report (hil.rig.nodes.VcuNode.report)
-    "vcu_steps", "vcu_safe_state_steps", "vcu_held_steps", "vcu_step_median_us",
+    "vcu_steps", "vcu_safe_state_steps", "vcu_startup_safe_answers", "vcu_held_steps",
+    "vcu_step_median_us",
     "vcu_step_p99_us", "vcu_rx_errors", "vcu_wall_s", "vcu_faults_frames_touched", "vcu_frames_sent",
     "vcu_task_period_jitter_median_us", "vcu_task_period_jitter_p99_us",
     "vcu_task_period_jitter_max_us", "vcu_task_start_lateness_p99_us", "vcu_task_deadline_misses",
