@@ -40,11 +40,12 @@ def _segment(tmp_path: Path, cycle: str, seconds: int) -> str:
 
 
 # Under TCG emulation a lock-step step costs ~50 ms (the full NEDC takes ~10 min), so CI runs
-# the first 150 s of each cycle; HIL_FULL_CYCLES=1 runs the whole cycles (see the issue notes).
+# the first 150 s of NEDC (2.7 min in the VM); HIL_FULL_CYCLES=1 runs the whole cycles, and
+# HIL_VCAN_EXTRA=1 adds WLTC (the same path on another cycle, 3 min there).
 FULL = os.environ.get("HIL_FULL_CYCLES", "") == "1"
 
 
-@pytest.mark.parametrize("cycle", ["nedc", "wltc"])
+@pytest.mark.parametrize("cycle", ["nedc", pytest.param("wltc", marks=pytest.mark.vcan_extra)])
 def test_lockstep_over_vcan_agrees_with_offline(vcan_channel, tmp_path, cycle: str) -> None:
     arg = cycle if FULL else _segment(tmp_path, cycle, 150)
     r = hil_run(tmp_path, "--cycle", arg, "--strategy", "anlpso", "--seed", "0", "--record", "none",
@@ -69,6 +70,9 @@ def test_lockstep_over_vcan_agrees_with_offline(vcan_channel, tmp_path, cycle: s
     print(f"{cycle}: HIL over vcan0, {len(trace)} steps, {s['x_real_time']:.2f} x real time")
 
 
+# can-utils' candump against our frames is in CI through tests/test_vcan_vm.py and
+# tests/test_recording.py (seconds each); this one records a whole HIL run (2.4 min in the VM).
+@pytest.mark.vcan_extra
 def test_candump_records_a_hil_run_that_our_dbc_decodes(vcan_channel, tmp_path) -> None:
     cyc = tmp_path / "short.csv"
     pd.DataFrame({"time_s": np.arange(41), "speed_kmh": np.r_[np.linspace(0, 30, 21), np.linspace(30, 0, 20)]}

@@ -146,7 +146,11 @@ def _recording_ids(path: Path) -> list[str]:
     "bus",
     [
         pytest.param("virtual", id="threads"),
-        pytest.param("socketcan:vcan0", id="processes", marks=pytest.mark.vcan),
+        pytest.param("udp_multicast", id="processes-udp"),  # two processes on the host
+        # the same over SocketCAN in the VM (2.7 min there): HIL_VCAN_EXTRA=1
+        pytest.param(
+            "socketcan:vcan0", id="processes", marks=[pytest.mark.vcan, pytest.mark.vcan_extra]
+        ),  # fmt: skip
     ],
 )
 def test_hil_run_streams_both_sides_live_into_one_recording(tmp_path: Path, bus: str):
@@ -158,8 +162,16 @@ def test_hil_run_streams_both_sides_live_into_one_recording(tmp_path: Path, bus:
     port = _free_port()
     url = f"rerun+http://127.0.0.1:{port}/proxy"
     timeout_s = 120.0
+    bus_args: list[str] = []
     if bus == "virtual":
         bus = f"virtual:live{time.monotonic_ns()}"  # python-can's in-process bus: both as threads
+    elif bus == "udp_multicast":
+        from tests.test_bus_interfaces import _udp_bus, _udp_reason
+
+        group, udp_port = _udp_bus()
+        if (reason := _udp_reason(group, udp_port)) is not None:
+            pytest.skip(reason)
+        bus, bus_args = f"udp_multicast:{group}", ["--bus-kwarg", f"port={udp_port}"]
     else:
         timeout_s = 1200.0  # scripts/vcan-vm emulates the CPU (TCG): ~50 ms per lock-step step
     with open(log, "w") as fh:
@@ -169,7 +181,7 @@ def test_hil_run_streams_both_sides_live_into_one_recording(tmp_path: Path, bus:
     try:
         _wait_listening(port, server, log)
         t0 = time.perf_counter()
-        p = hil("run", "--bus", bus, "--cycle", str(cycle), "--strategy", "anlpso", "--out",
+        p = hil("run", "--bus", bus, *bus_args, "--cycle", str(cycle), "--strategy", "anlpso", "--out",
                 str(out), "--record", "none", "--rerun", "save", "--rerun", "connect", url,
                 timeout=timeout_s)  # fmt: skip
         run_s = time.perf_counter() - t0
