@@ -568,6 +568,16 @@ def test_load_dyno_csv(fuzz_dir, data, column_map, units) -> None:
     assert _is_one_line_error(outcome) or _dyno_problem(outcome) is None, outcome
 
 
+def test_a_dyno_file_of_one_distinct_time_stamp_is_a_one_line_error(fuzz_dir) -> None:
+    # found by the long fuzz run: two rows at the same time passed the 2-row check, then the
+    # duplicate was dropped and a 1-row table came back (median step of nothing)
+    path = fuzz_dir / "dup.csv"
+    path.write_text("Time[s],Velocity[km/h]\n0.0,0.04\n0.0,0.05\n")
+    with pytest.raises(HilError, match=r"fewer than 2 distinct time stamps") as exc:
+        dyno.load_dyno(path)
+    assert_one_line(exc.value)
+
+
 def test_dyno_column_names_with_line_breaks_stay_one_line(fuzz_dir) -> None:
     # found by fuzzing: a quoted header with a newline made "columns found: ..." two lines
     path = fuzz_dir / "nl.csv"

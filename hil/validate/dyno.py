@@ -479,6 +479,8 @@ def load_dyno(
         warn(f"{int(dup.sum())} duplicated time stamp(s); first sample of each kept")
         data = {k: a[~dup] for k, a in data.items()}
         t = data["time"]
+        if len(t) < 2:
+            raise HilError(f"dyno file {p}: fewer than 2 distinct time stamps")
     dt = np.diff(t)
     median_dt = float(np.median(dt))
     gaps = dt > 2.0 * median_dt
