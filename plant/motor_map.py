@@ -34,8 +34,12 @@ class MotorModel:
         m = self.efficiency_map
         p, eta = electrical_power_w(m.speed_rpm, m.torque_nm, m.efficiency, speed_rpm, torque_nm)
         if torque_nm == 0.0:
-            p += self.drag_loss_w_per_krpm * speed_rpm / 1000.0
+            p += self._spin_loss_w(speed_rpm)
         return p, eta
+
+    def _spin_loss_w(self, speed_rpm: float) -> float:
+        """The optional spin loss of an unpowered motor at this speed."""
+        return self.drag_loss_w_per_krpm * speed_rpm / 1000.0
 
     def power_and_eta_pair(
         self, speed_rpm: float, torque1_nm: float, torque2_nm: float
@@ -47,9 +51,9 @@ class MotorModel:
             m.speed_rpm, m.torque_nm, m.efficiency, speed_rpm, torque1_nm, torque2_nm
         )
         if torque1_nm == 0.0:
-            p1 += self.drag_loss_w_per_krpm * speed_rpm / 1000.0
+            p1 += self._spin_loss_w(speed_rpm)
         if torque2_nm == 0.0:
-            p2 += self.drag_loss_w_per_krpm * speed_rpm / 1000.0
+            p2 += self._spin_loss_w(speed_rpm)
         return p1, e1, p2, e2
 
     def doubled(self) -> MotorModel:

@@ -34,8 +34,7 @@ class VehicleParams:
         set_ = object.__setattr__
         set_(self, "effective_mass_kg", self.rotary_mass_coefficient * self.mass_kg)
         set_(self, "_wheel_per_motor", self.final_drive_ratio / self.wheel_radius_m)
-        set_(self, "_roll_flat_n",
-             self.mass_kg * self.gravity_mps2 * self.rolling_resistance * math.cos(0.0))  # fmt: skip
+        set_(self, "_roll_flat_n", self.mass_kg * self.gravity_mps2 * self.rolling_resistance)
 
     def motor_speed_rpm(self, speed_mps: float) -> float:
         """Motor shaft speed for a vehicle speed (no slip, one-speed reducer)."""
@@ -44,16 +43,13 @@ class VehicleParams:
     def road_load_n(self, speed_mps: float, grade: float = 0.0) -> float:
         """Air drag (Cd A v^2 / 21.15, v in km/h), rolling and climbing resistance, in N."""
         if grade == 0.0:  # flat road (most cycles): cos 0 = 1 and sin 0 = 0 exactly
-            climb = 0.0
-            if speed_mps <= 0.0:
-                return climb
-            roll = self._roll_flat_n
+            roll, climb = self._roll_flat_n, 0.0
         else:
             theta = math.atan(grade)
-            climb = self.mass_kg * self.gravity_mps2 * math.sin(theta)
-            if speed_mps <= 0.0:
-                return climb
             roll = self.mass_kg * self.gravity_mps2 * self.rolling_resistance * math.cos(theta)
+            climb = self.mass_kg * self.gravity_mps2 * math.sin(theta)
+        if speed_mps <= 0.0:
+            return climb
         v_kmh = speed_mps * KMH_PER_MPS
         aero = self.drag_coefficient * self.frontal_area_m2 * v_kmh * v_kmh / 21.15
         return aero + roll + climb

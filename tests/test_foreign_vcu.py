@@ -23,9 +23,10 @@ import pytest
 
 from hil.can.bus import open_bus
 from hil.can.codec import e2e_crc
-from hil.rig.nodes import PlantNode, VcuNode
+from hil.rig.nodes import PlantNode
 from hil.sim.config import RunConfig, load_config
 from hil.sim.offline import simulate
+from tests.sims import run_pair
 from vcu_sim.interface import Mode
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -81,18 +82,7 @@ def run_thread(cfg: RunConfig, *, clock: str = "lockstep", max_steps: int | None
 
 def run_builtin(cfg: RunConfig, *, max_steps: int, plant_kw: dict) -> pd.DataFrame:
     """The builtin VCU (hil.rig.nodes.VcuNode) in the same set-up: its trace."""
-    ch = f"virtual:builtin{next(_ids)}-{time.monotonic_ns()}"
-    vbus, pbus = open_bus(ch), open_bus(ch)
-    node = VcuNode(cfg, vbus)
-    t = threading.Thread(target=node.run, daemon=True)
-    t.start()
-    try:
-        trace, _ = PlantNode(cfg, pbus, max_steps=max_steps, **plant_kw).run()
-    finally:
-        t.join(timeout=20)
-        vbus.shutdown()
-        pbus.shutdown()
-    return trace
+    return run_pair(cfg, max_steps=max_steps, plant_kw=plant_kw)[0]
 
 
 def assert_same_as_builtin(trace: pd.DataFrame, summary: dict, cfg: RunConfig) -> None:

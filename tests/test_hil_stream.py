@@ -23,6 +23,7 @@ from hil.rig.nodes import PlantNode, VcuNode
 from hil.rig.runner import run_threads
 from hil.sim.config import load_config
 from hil.sim.offline import STREAM_STEPS, TRACE_CHUNK_STEPS, simulate
+from tests.sims import run_pair
 
 ROOT = Path(__file__).resolve().parent.parent
 _ids = itertools.count()
@@ -38,19 +39,8 @@ CHUNK = 997
 
 def in_memory(cfg, max_steps: int):
     """The same lock-step run with the trace held (builtin VCU in a thread, virtual bus)."""
-    ch = f"virtual:mem{next(_ids)}-{time.monotonic_ns()}"
-    vbus, pbus = open_bus(ch), open_bus(ch)
-    vcu = VcuNode(cfg, vbus)
-    t = threading.Thread(target=vcu.run, daemon=True)
-    t.start()
-    try:
-        plant = PlantNode(cfg, pbus, max_steps=max_steps)
-        assert not plant.streaming
-        trace, summary = plant.run()
-    finally:
-        t.join(timeout=20)
-        vbus.shutdown()
-        pbus.shutdown()
+    trace, summary, _, plant = run_pair(cfg, max_steps=max_steps)
+    assert not plant.streaming
     return trace, summary
 
 

@@ -3,7 +3,6 @@ bad frames are counted, a dead peer is noticed, signals stop the run cleanly."""
 
 from __future__ import annotations
 
-import itertools
 import json
 import signal
 import subprocess
@@ -17,39 +16,10 @@ import pandas as pd
 import pytest
 
 from hil.can.bus import open_bus
-from hil.rig.nodes import PeerLost, PlantNode, Stopped, VcuNode
+from hil.rig.nodes import PeerLost, PlantNode, VcuNode
 from hil.sim.offline import energy_terms_kwh, simulate
-from tests.sims import base_config
+from tests.sims import base_config, run_pair
 from vcu_sim.interface import Mode
-
-_ids = itertools.count()
-
-
-def run_pair(cfg, *, plant_kw=None, vcu_kw=None, max_steps=None, clock="lockstep"):
-    """VCU in a thread, plant in this thread, on a fresh virtual channel."""
-    ch = f"virtual:test{next(_ids)}-{time.monotonic_ns()}"
-    vbus, pbus = open_bus(ch), open_bus(ch)
-    vcu = VcuNode(cfg, vbus, clock=clock, **(vcu_kw or {}))
-    rep: dict = {}
-
-    def serve() -> None:
-        try:
-            rep.update(vcu.run())
-        except PeerLost as exc:
-            rep["error"] = str(exc)
-        except Stopped as exc:  # the test stopped the VCU on purpose
-            rep["stopped"] = str(exc)
-
-    t = threading.Thread(target=serve, daemon=True)
-    t.start()
-    plant = PlantNode(cfg, pbus, clock=clock, max_steps=max_steps, **(plant_kw or {}))
-    try:
-        trace, summary = plant.run()
-    finally:
-        t.join(timeout=20)
-        vbus.shutdown()
-        pbus.shutdown()
-    return trace, summary, rep, plant
 
 
 @pytest.fixture(scope="module")

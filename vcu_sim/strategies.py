@@ -199,25 +199,22 @@ class Swarm(SplitStrategy):
         return self.choose(td_nm, n1_rpm, n2_rpm, lo, hi)
 
     def choose(self, td, n1, n2, lo, hi):
-        # ``run`` without its history arrays and result tuple: this is the per-step path
-        rand, self._pending = self._pending, None
-        if rand is None:
-            rand = self._draw()
-        h = self._no_hist
-        return float(k.swarm(*self._m, n1, n2, td, lo, hi, self.adaptive, self._range_ends,
-                             self._coef, self._size, self._gen, rand, h, h)[0])  # fmt: skip
+        return float(self._swarm(td, n1, n2, lo, hi, self._no_hist, self._no_hist)[0])
 
     def run(self, td, n1, n2, lo, hi, history: bool = False):
         """One optimisation; returns (alpha, fitness, gbest per iteration, fitness per iteration)."""
-        gen = self._gen
+        hg = np.empty(self._gen) if history else self._no_hist
+        hf = np.empty(self._gen) if history else self._no_hist
+        a, f = self._swarm(td, n1, n2, lo, hi, hg, hf)
+        return float(a), float(f), hg, hf
+
+    def _swarm(self, td, n1, n2, lo, hi, hg, hf):
+        """The kernel on this step's random numbers (drawn now if ``begin_step`` did not)."""
         rand, self._pending = self._pending, None
         if rand is None:
             rand = self._draw()
-        hg = np.empty(gen) if history else self._no_hist
-        hf = np.empty(gen) if history else self._no_hist
-        a, f = k.swarm(*self._m, n1, n2, td, lo, hi, self.adaptive, self._range_ends, self._coef,
-                       self._size, gen, rand, hg, hf)  # fmt: skip
-        return float(a), float(f), hg, hf
+        return k.swarm(*self._m, n1, n2, td, lo, hi, self.adaptive, self._range_ends, self._coef,
+                       self._size, self._gen, rand, hg, hf)  # fmt: skip
 
 
 class Table(SplitStrategy):

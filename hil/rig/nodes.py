@@ -29,8 +29,7 @@ from hil.sim.config import RunConfig
 from hil.sim.offline import (
     STREAM_STEPS,
     TRACE_CHUNK_STEPS,
-    TraceSummary,
-    TraceWriter,
+    TraceStream,
     build_plant,
     build_vcu,
     records_to_trace,
@@ -139,12 +138,21 @@ def _sleep_until(t: float, clock: Callable[[], float], stop: threading.Event) ->
 # the plant side
 
 
+def _answer_values(k: int, out: VcuOutputs, compute_us: float) -> dict[str, float]:
+    """The signal values of the VCU's answer to step ``k``: its outputs and the step echo."""
+    v = {f: getattr(out, f) for f in VcuOutputs.__dataclass_fields__}
+    echo = k & 0xFFFF
+    v.update(torque_cmd_step=echo, brake_cmd_step=echo, status_step=echo,
+             vcu_compute_us=compute_us)  # fmt: skip
+    return v
+
+
 class PlantNode:
     """The vehicle on the dyno with its controllers, playing the configured cycle on a bus.
 
     ``trace_path``: the trace is also written there (Parquet), as :func:`simulate` does: a run
     of more than ``stream_steps`` steps streams it, ``chunk_steps`` steps per row group (the
-    offline path's :class:`TraceWriter` and :class:`TraceSummary`), so memory stays bounded
+    offline path's :class:`TraceStream`), so memory stays bounded
     however long the run, and :meth:`run` returns the trace as None."""
 
     side = "plant"
@@ -201,11 +209,9 @@ class PlantNode:
         )
         self.trace_path = None if trace_path is None else Path(trace_path)
         stream = self.trace_path is not None and self.n_steps > stream_steps
-        #: streamed runs: the trace's writer and its summary folded in part by part
-        self._writer = TraceWriter(self.trace_path) if stream else None
-        self._totals = TraceSummary(cfg) if stream else None
+        #: streamed runs: the trace written and summarised part by part
+        self._stream = TraceStream(self.trace_path, cfg) if stream else None
         self._chunk_steps = max(1, chunk_steps)
-        self._flushed = 0  # steps already written (streamed runs)
         self.command_timeout_s = command_timeout_s
         self.startup_timeout_s = startup_timeout_s
         self.peer_timeout_s = peer_timeout_s
@@ -474,7 +480,7 @@ class PlantNode:
                 last = rec
                 if self.on_step is not None:
                     self.on_step(k, rec, out)
-                if self._writer is not None and len(recs) >= self._chunk_steps:
+                if self._stream is not None and len(recs) >= self._chunk_steps:
                     self._flush()
             self.outcome = "completed"
         finally:
@@ -489,15 +495,13 @@ class PlantNode:
         streamed run's trace is None (read it from ``trace_path``). Raises ValueError if no
         step was played."""
         recs, outs, comp = self._played
-        if self._writer is not None and self._totals is not None:
+        if self._stream is not None:
             if recs:
                 self._flush()
-            if not self._flushed:
+            if not self._stream.steps:
                 raise ValueError("no step was played")
-            self._writer.close()
-            cycle = self.cfg.cycle()
-            summary = self._totals.summary(cycle, self.cfg.strategy.name, wall_s)
-            summary.update(self.report(wall_s, self._flushed))
+            _, summary = self._stream.close(self.cfg.cycle(), self.cfg.strategy.name, wall_s)
+            summary.update(self.report(wall_s, self._stream.steps))
             return None, summary
         if not recs:
             raise ValueError("no step was played")
@@ -513,19 +517,17 @@ class PlantNode:
     @property
     def streaming(self) -> bool:
         """Whether this run streams its trace to ``trace_path`` (see the class)."""
-        return self._writer is not None
+        return self._stream is not None
 
     def _flush(self) -> None:
         """Streamed runs: the steps held so far go to the trace file as one row group and
         into the summary's totals; their per-step lists are emptied (in place: the live
         rerun logger holds them)."""
         recs, outs, comp = self._played
-        assert self._writer is not None and self._totals is not None
+        assert self._stream is not None
         part = records_to_trace(recs, outs, comp)
-        self._fault_columns(part, first=self._flushed)
-        self._writer.write(part)
-        self._totals.add(part)
-        self._flushed += len(part)
+        self._fault_columns(part, first=self._stream.steps)
+        self._stream.add(part)
         for per_step in (recs, outs, comp, self.fallback, *self.e2e_states.values(),
                          *self.e2e_status.values()):  # fmt: skip
             del per_step[:]
@@ -690,10 +692,7 @@ class VcuNode:
         inp = self._inputs(now)
         if startup and not inp.inputs_valid:
             self.startup_safe_answers += 1
-            v = {f: getattr(VcuOutputs.safe_state(), f) for f in VcuOutputs.__dataclass_fields__}
-            v.update(torque_cmd_step=k & 0xFFFF, brake_cmd_step=k & 0xFFFF,
-                     status_step=k & 0xFFFF, vcu_compute_us=0.0)  # fmt: skip
-            return v
+            return _answer_values(k, VcuOutputs.safe_state(), 0.0)
         t0 = time.perf_counter_ns()
         out = self.vcu.step(inp)
         us = (time.perf_counter_ns() - t0) / 1000.0
@@ -703,10 +702,7 @@ class VcuNode:
             self.safe_steps += 1
         if self.on_step is not None:
             self.on_step(k, inp, out, us)
-        v = {f: getattr(out, f) for f in VcuOutputs.__dataclass_fields__}
-        echo = k & 0xFFFF
-        v.update(torque_cmd_step=echo, brake_cmd_step=echo, status_step=echo, vcu_compute_us=us)
-        return v
+        return _answer_values(k, out, us)
 
     def feed(self, msg: can.Message, now_s: float) -> str | None:
         """Hand one received frame to the VCU's receiver (E2E checked), as if at ``now_s``."""

@@ -88,30 +88,27 @@ def load_cycle(name_or_path: str) -> Cycle:
         phases = ()
         name = path.stem
     df = _read_csv(path, "cycle")
+    where = f"cycle file {_names([path])}"  # what every error names
     missing = {"time_s", "speed_kmh"} - set(df.columns)
     if missing:
         raise HilError(
-            f"cycle file {_names([path])}: missing column(s) {', '.join(sorted(missing))}; "
+            f"{where}: missing column(s) {', '.join(sorted(missing))}; "
             f"expected time_s,speed_kmh, found {_names(df.columns)}"
         )
     t = pd.to_numeric(df["time_s"], errors="coerce").to_numpy(float)
     v = pd.to_numeric(df["speed_kmh"], errors="coerce").to_numpy(float)
     if len(t) < 2:
-        raise HilError(f"cycle file {_names([path])}: needs at least 2 samples, found {len(t)}")
+        raise HilError(f"{where}: needs at least 2 samples, found {len(t)}")
     for col, arr in (("time_s", t), ("speed_kmh", v)):
         bad = np.flatnonzero(~np.isfinite(arr))
         if bad.size:
-            raise HilError(
-                f"cycle file {_names([path])}: column {col} is not a finite number at data row {bad[0] + 1}"
-            )
+            raise HilError(f"{where}: column {col} is not a finite number at data row {bad[0] + 1}")
     if np.any(np.diff(t) <= 0):
         row = int(np.flatnonzero(np.diff(t) <= 0)[0]) + 2
-        raise HilError(
-            f"cycle file {_names([path])}: time_s must increase strictly (data row {row})"
-        )
+        raise HilError(f"{where}: time_s must increase strictly (data row {row})")
     if np.any(v < 0):
         row = int(np.flatnonzero(v < 0)[0]) + 1
-        raise HilError(f"cycle file {_names([path])}: speed_kmh must be >= 0 (data row {row})")
+        raise HilError(f"{where}: speed_kmh must be >= 0 (data row {row})")
     return Cycle(name, t - t[0], v, phases)
 
 
@@ -120,34 +117,29 @@ def load_efficiency_map(name_or_path: str) -> EfficiencyMap:
     cells efficiency in percent (or fraction if all <= 1); axes strictly ascending."""
     path = _resolve(name_or_path, "motor_maps")
     df = _read_csv(path, "motor map")
+    where = f"motor map {_names([path])}"  # what every error names
     if df.columns[0] != "speed_rpm" or df.shape[1] < 3:
         raise HilError(
-            f"motor map {_names([path])}: expected a first column 'speed_rpm' and at least two torque "
+            f"{where}: expected a first column 'speed_rpm' and at least two torque "
             f"columns, found {_names(df.columns[:4])}"
         )
     try:
         torque = np.array([float(c) for c in df.columns[1:]])
     except ValueError:
-        raise HilError(
-            f"motor map {_names([path])}: torque column headers must be numbers (Nm)"
-        ) from None
+        raise HilError(f"{where}: torque column headers must be numbers (Nm)") from None
     if len(df) < 2:  # an axis of fewer than 2 points interpolates nothing (and nanmax fails)
-        raise HilError(f"motor map {_names([path])}: needs at least 2 speed rows, found {len(df)}")
+        raise HilError(f"{where}: needs at least 2 speed rows, found {len(df)}")
     speed = pd.to_numeric(df["speed_rpm"], errors="coerce").to_numpy(float)
     eta = df.iloc[:, 1:].apply(pd.to_numeric, errors="coerce").to_numpy(float)
     if not np.all(np.isfinite(speed)) or not np.all(np.isfinite(eta)):
         r, c = np.argwhere(~np.isfinite(np.column_stack([speed, eta])))[0]
-        raise HilError(
-            f"motor map {_names([path])}: not a finite number at data row {r + 1}, column {c + 1}"
-        )
+        raise HilError(f"{where}: not a finite number at data row {r + 1}, column {c + 1}")
     _check_axis(path, "speed_rpm", speed)
     _check_axis(path, "torque header", torque)
     if np.nanmax(eta) > 1.0 + 1e-12:
         eta = eta / 100.0
     if np.any(eta <= 0.0) or np.any(eta > 1.0):
-        raise HilError(
-            f"motor map {_names([path])}: efficiency must be in (0, 1] (or (0, 100] percent)"
-        )
+        raise HilError(f"{where}: efficiency must be in (0, 1] (or (0, 100] percent)")
     return EfficiencyMap(speed, torque, eta)
 
 
@@ -155,23 +147,20 @@ def load_torque_limits(name_or_path: str) -> tuple[np.ndarray, np.ndarray, np.nd
     """Torque envelope file: ``speed_rpm,max_drive_torque_nm,max_regen_torque_nm`` (magnitudes)."""
     path = _resolve(name_or_path, "motor_maps")
     df = _read_csv(path, "motor limits")
+    where = f"motor limits {_names([path])}"  # what every error names
     need = ["speed_rpm", "max_drive_torque_nm", "max_regen_torque_nm"]
     if list(df.columns[:3]) != need:
-        raise HilError(
-            f"motor limits {_names([path])}: expected columns {','.join(need)}, found {_names(df.columns)}"
-        )
+        raise HilError(f"{where}: expected columns {','.join(need)}, found {_names(df.columns)}")
     if len(df) < 2:
-        raise HilError(
-            f"motor limits {_names([path])}: needs at least 2 speed rows, found {len(df)}"
-        )
+        raise HilError(f"{where}: needs at least 2 speed rows, found {len(df)}")
     arr = df[need].apply(pd.to_numeric, errors="coerce").to_numpy(float)
     if not np.all(np.isfinite(arr)):
         raise HilError(
-            f"motor limits {_names([path])}: not a finite number at data row {np.argwhere(~np.isfinite(arr))[0][0] + 1}"
+            f"{where}: not a finite number at data row {np.argwhere(~np.isfinite(arr))[0][0] + 1}"
         )
     _check_axis(path, "speed_rpm", arr[:, 0])
     if np.any(arr[:, 1:] < 0):
-        raise HilError(f"motor limits {_names([path])}: torque limits must be >= 0 (magnitudes)")
+        raise HilError(f"{where}: torque limits must be >= 0 (magnitudes)")
     return arr[:, 0], arr[:, 1], arr[:, 2]
 
 

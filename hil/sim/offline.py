@@ -176,8 +176,7 @@ def simulate(
     state: PlantState = plant.initial_state(cfg.soc0)
     n_steps = plant.n_steps
     stream = trace_path is not None and n_steps > stream_steps
-    writer = TraceWriter(trace_path) if stream else None
-    totals = TraceSummary(cfg) if stream else None
+    streamed = TraceStream(trace_path, cfg) if stream else None
     chunk = max(1, chunk_steps) if stream else max(1, n_steps)
     records: list[StepRecord] = []
     outputs: list[VcuOutputs] = []
@@ -207,19 +206,17 @@ def simulate(
                 on_step(_k, rec, out)
             if bar is not None and _k % 500 == 0:
                 bar.update(500 if _k else 1)
-        if writer is not None and totals is not None:
-            part = records_to_trace(records, outputs, (c / 1000.0 for c in compute_ns))
-            writer.write(part)
-            totals.add(part)
+        if streamed is not None:
+            streamed.add(records_to_trace(records, outputs, (c / 1000.0 for c in compute_ns)))
             records.clear()
             outputs.clear()
             compute_ns.clear()
     if bar is not None:
         bar.close()
     wall = time.perf_counter() - t_wall
-    if writer is not None and totals is not None:
-        path = writer.close()
-        return SimResult(None, totals.summary(cycle, vcu.strategy.name, wall), path)
+    if streamed is not None:
+        path, summary = streamed.close(cycle, vcu.strategy.name, wall)
+        return SimResult(None, summary, path)
     trace = records_to_trace(records, outputs, (c / 1000.0 for c in compute_ns))
     summary = summarize(trace, cfg, cycle, vcu.strategy.name, wall)
     if trace_path is not None:
@@ -365,6 +362,30 @@ class TraceSummary:
             speed_limited_steps=self.speed_limited_steps, switches=self.switches,
             soc_end=self.soc_end, comp=comp,
         )  # fmt: skip
+
+
+class TraceStream:
+    """A trace that comes in consecutive parts, for runs too long to hold: each part is written
+    as a row group (:class:`TraceWriter`) and folded into the summary (:class:`TraceSummary`).
+    Streamed runs of :func:`simulate` and of the HIL plant (``hil.rig.nodes.PlantNode``)."""
+
+    def __init__(self, path: str | Path, cfg: RunConfig) -> None:
+        self.writer = TraceWriter(path)
+        self.totals = TraceSummary(cfg)
+
+    @property
+    def steps(self) -> int:
+        """Steps written so far."""
+        return self.totals.steps
+
+    def add(self, part: pd.DataFrame) -> None:
+        """Write the next steps and fold them into the summary."""
+        self.writer.write(part)
+        self.totals.add(part)
+
+    def close(self, cycle: Cycle, strategy: str, wall_s: float) -> tuple[Path, dict[str, Any]]:
+        """Finish the file; returns its path and the summary of every step."""
+        return self.writer.close(), self.totals.summary(cycle, strategy, wall_s)
 
 
 def summarize(

@@ -239,14 +239,17 @@ def _resolve(params: dict[str, Any]) -> dict[str, Any]:
         if name in ("label", "replicate"):
             continue
         if name == "row":
-            if v not in ROW_ALIASES and v not in STRATEGIES:
-                rows = ", ".join((*STRATEGIES, *ROW_ALIASES))
-                raise HilError(
-                    f"sweep: unknown strategy (Table 5 row) {v!r}: expected one of {rows}"
-                )
             ov.update(ROW_ALIASES.get(v, {"strategy.name": v}))
         else:
             ov[SHORTHANDS.get(name, name)] = v
+    # however the strategy was named (a row, [base], --set strategy.name): checked here, not
+    # first in a worker's warm-up, where it would end the pool with a traceback
+    strategy = ov.get("strategy.name")
+    if strategy is not None and strategy not in STRATEGIES:
+        rows = ", ".join((*STRATEGIES, *ROW_ALIASES))
+        raise HilError(
+            f"sweep: unknown strategy (Table 5 row) {strategy!r}: expected one of {rows}"
+        )
     return ov
 
 
